@@ -1,0 +1,44 @@
+"""neuralatlas: neural networks as maps of surfaces.
+
+The Python API comes first; the ``neuralatlas`` command is a thin layer over it.
+
+>>> import neuralatlas as na                      # doctest: +SKIP
+>>> surf = na.prepare("spot.obj")                  # cut, normalise, parameterise
+>>> surf.save("spot.prep.npz"); na.load("spot.prep.npz")
+"""
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+__all__ = ["__version__", "prepare", "load", "PreparedSurface", "NeuralAtlasError", "data_path"]
+
+from .errors import NeuralAtlasError
+
+
+def __getattr__(name):  # lazy: importing neuralatlas does no work
+    if name == "prepare":
+        from .preparation import prepare
+
+        return prepare
+    if name == "PreparedSurface":
+        from .prepared import PreparedSurface
+
+        return PreparedSurface
+    if name == "data_path":
+        from .data import data_path
+
+        return data_path
+    raise AttributeError(f"module 'neuralatlas' has no attribute {name!r}")
+
+
+def load(path):
+    """Load any neuralatlas result file, dispatching on the ``kind`` recorded in it."""
+    from .io.npzfile import read_meta
+    from .errors import FormatError
+
+    kind = read_meta(path).get("kind")
+    if kind == "prepared_surface":
+        from .prepared import PreparedSurface
+
+        return PreparedSurface.load(path)
+    raise FormatError(f"{path}: unknown neuralatlas file kind {kind!r}")

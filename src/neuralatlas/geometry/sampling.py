@@ -1,0 +1,127 @@
+"""Sampling a parameterised mesh and looking points up in its parameterisation.
+
+A parameterised mesh is ``(V, F, UV)``: #V by 3 positions, #F by 3
+triangles and #V by 2 coordinates in the domain Ω. Samples carry their
+domain point, 3D point, normal, face and barycentric coordinates, so the
+inverse parameterisation f: Ω → S is evaluated exactly (it is
+piecewise-linear).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .clean import triangle_areas
+from .distortion import uv_signed_areas
+
+__all__ = ["SurfaceSamples", "sample_domain", "sample_surface", "face_normals", "locate_uv", "uv_of_points",
+           "evaluate"]
+
+
+@dataclass
+class SurfaceSamples:
+    """N samples of a parameterised mesh.
+
+    uv : (N, 2) domain points; points : (N, 3) surface points f(uv);
+    normals : (N, 3) unit face normals; faces : (N,) int64; bary : (N, 3) barycentric coordinates.
+    """
+
+    uv: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+    faces: np.ndarray
+    bary: np.ndarray
+
+
+def face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Unit normals of the triangles, (#F, 3)."""
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+
+def _uniform_bary(n: int, rng: np.random.Generator) -> np.ndarray:
+    r1 = np.sqrt(rng.random(n))
+    r2 = rng.random(n)
+    return np.stack([1 - r1, r1 * (1 - r2), r1 * r2], axis=1)
+
+
+def evaluate(V: np.ndarray, F: np.ndarray, UV: np.ndarray, faces: np.ndarray, bary: np.ndarray) -> SurfaceSamples:
+    """Samples at given faces (N,) and barycentric coordinates (N, 3)."""
+    tri = F[faces]
+    uv = np.einsum("nk,nkd->nd", bary, UV[tri])
+    pts = np.einsum("nk,nkd->nd", bary, V[tri])
+    return SurfaceSamples(uv=uv, points=pts, normals=face_normals(V, F)[faces], faces=faces, bary=bary)
+
+
+def _sample(V, F, UV, weights, n, seed):
+    rng = np.random.default_rng(seed)
+    p = weights / weights.sum()
+    faces = rng.choice(F.shape[0], size=n, p=p)
+    return evaluate(V, F, UV, faces, _uniform_bary(n, rng))
+
+
+def sample_domain(V: np.ndarray, F: np.ndarray, UV: np.ndarray, n: int, *, seed: int | None = None) -> SurfaceSamples:
+    """``n`` samples uniform on the domain (by UV area), with their images on the surface."""
+    return _sample(V, F, UV, np.abs(uv_signed_areas(F, UV)), n, seed)
+
+
+def sample_surface(V: np.ndarray, F: np.ndarray, UV: np.ndarray, n: int, *, seed: int | None = None) -> SurfaceSamples:
+    """``n`` samples uniform on the surface (by 3D area), with their domain points."""
+    return _sample(V, F, UV, triangle_areas(V, F), n, seed)
+
+
+def locate_uv(F: np.ndarray, UV: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Find the UV triangle containing each query point.
+
+    Parameters
+    ----------
+    F : (#F, 3), UV : (#V, 2) a flip-free parameterisation, uv : (N, 2) queries.
+
+    Returns
+    -------
+    faces : (N,) int64, −1 for points outside the parameterisation
+    bary : (N, 3) barycentric coordinates (undefined where faces == −1)
+    """
+    from matplotlib.tri import Triangulation
+
+    tri = Triangulation(UV[:, 0], UV[:, 1], triangles=F)
+    finder = tri.get_trifinder()
+    uv = np.asarray(uv, dtype=np.float64)
+    faces = np.asarray(finder(uv[:, 0], uv[:, 1]), dtype=np.int64)
+    bary = np.zeros((uv.shape[0], 3))
+    ok = faces >= 0
+    if ok.any():
+        t = UV[F[faces[ok]]]
+        a, b, c = t[:, 0], t[:, 1], t[:, 2]
+        v0, v1, v2 = b - a, c - a, uv[ok] - a
+        den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+        l1 = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
+        l2 = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
+        bary[ok] = np.stack([1 - l1 - l2, l1, l2], axis=1)
+    return faces, bary
+
+
+def uv_of_points(V: np.ndarray, F: np.ndarray, UV: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inverse look-up: domain coordinates of 3D points, snapped to the surface.
+
+    Parameters
+    ----------
+    points : (N, 3)
+
+    Returns
+    -------
+    uv : (N, 2); faces : (N,) int64; distances : (N,) distance from each point to the surface.
+    """
+    import igl
+
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    d2, faces, closest = igl.point_mesh_squared_distance(points, V, np.ascontiguousarray(F, dtype=np.int64))
+    faces = np.asarray(faces, dtype=np.int64)
+    tri = V[F[faces]]
+    bary = np.asarray(igl.barycentric_coordinates(np.ascontiguousarray(closest), np.ascontiguousarray(tri[:, 0]),
+                                                  np.ascontiguousarray(tri[:, 1]), np.ascontiguousarray(tri[:, 2])))
+    bary = np.clip(bary, 0.0, 1.0)
+    bary /= bary.sum(axis=1, keepdims=True)
+    uv = np.einsum("nk,nkd->nd", bary, UV[F[faces]])
+    return uv, faces, np.sqrt(np.maximum(np.asarray(d2), 0.0))

@@ -1,0 +1,165 @@
+"""``prepare``: any reasonable triangle mesh → a :class:`~neuralatlas.prepared.PreparedSurface`.
+
+Steps: read (keeping UVs and texture) → clean → topology report → cut to a
+disk → normalise (area π) → bijective parameterisation → verify. Each step
+is a function of :mod:`neuralatlas.geometry` that can be called on its own.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import io as _io
+import logging
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from . import __version__
+from .errors import ParameterizationError
+from .geometry.clean import clean_mesh, triangle_areas
+from .geometry.cut import cut_to_disk, seam_edges
+from .geometry.distortion import area_weighted_mean, conformal_distortion, flipped_triangles, symmetric_dirichlet
+from .geometry.io import read_mesh
+from .geometry.normalize import area_normalization
+from .geometry.parameterize import BOUNDARY_SHAPES, boundary_is_injective, parameterize_disk
+from .geometry.topology import boundary_loops, euler_characteristic, topology_report
+from .prepared import PreparedSurface
+
+__all__ = ["prepare", "parameterization_metrics"]
+
+logger = logging.getLogger(__name__)
+
+
+def parameterization_metrics(V: np.ndarray, F: np.ndarray, UV: np.ndarray) -> dict:
+    """Flip count and distortion figures of a PL parameterisation.
+
+    Symmetric Dirichlet per triangle is |J|²_F + |J⁻¹|²_F (4 at an isometry);
+    the mean is area-weighted over the surface.
+    """
+    A = triangle_areas(V, F)
+    sd = symmetric_dirichlet(V, F, UV)
+    cd = conformal_distortion(V, F, UV)
+    ok = np.isfinite(sd)
+    return {
+        "uv_flipped_triangles": int(flipped_triangles(F, UV).size),
+        "uv_sym_dirichlet_median": float(np.median(sd)),
+        "uv_sym_dirichlet_mean": area_weighted_mean(sd[ok], A[ok]) if ok.any() else float("inf"),
+        "uv_sym_dirichlet_max": float(sd.max()),
+        "uv_conformal_median": float(np.median(cd)),
+    }
+
+
+def _png_bytes(image: np.ndarray) -> bytes:
+    from PIL import Image
+
+    buf = _io.BytesIO()
+    Image.fromarray(image).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def prepare(path: str | Path, *, boundary: str = "circle", texture: str | Path | None = None,
+            slim_iterations: int = 20, command: Optional[str] = None) -> PreparedSurface:
+    """Turn a mesh file into a prepared surface.
+
+    Parameters
+    ----------
+    path
+        OBJ, PLY, OFF, STL, GLB or GLTF triangle mesh.
+    boundary
+        ``"circle"`` (unit disk, the default), ``"square"`` ([−s, s]², s = √π/2,
+        area π) or ``"free"`` (SLIM free boundary).
+    texture
+        Optional texture image for a mesh with UVs.
+    slim_iterations
+        SLIM refinement iterations.
+    command
+        The command line that asked for it, recorded as provenance.
+
+    Returns
+    -------
+    PreparedSurface, whose ``meta`` holds the cleaning log, topology
+    before and after cutting, timings and the metrics of :func:`parameterization_metrics`.
+
+    Raises
+    ------
+    NeuralAtlasError (MeshError, TopologyError, ParameterizationError)
+    """
+    if boundary not in BOUNDARY_SHAPES:
+        raise ParameterizationError(f"unknown boundary {boundary!r}; choose one of {', '.join(BOUNDARY_SHAPES)}")
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    def lap(name: str, t: float) -> float:
+        now = time.perf_counter()
+        timings[name] = round(now - t, 4)
+        return now
+
+    t = t0
+    mesh = read_mesh(path, texture=texture)
+    t = lap("read", t)
+    cleaned = clean_mesh(mesh.V, mesh.F)
+    t = lap("clean", t)
+    top_before = topology_report(cleaned.F)
+    cut = cut_to_disk(cleaned.V, cleaned.F)
+    t = lap("cut", t)
+    transform = area_normalization(cut.V, cut.F)
+    V = transform.apply(cut.V)
+    uvres = parameterize_disk(V, cut.F, boundary=boundary, slim_iterations=slim_iterations)
+    t = lap("parameterize", t)
+
+    # verification
+    loops = boundary_loops(cut.F)
+    chi = euler_characteristic(cut.F)
+    nflip = int(flipped_triangles(cut.F, uvres.UV).size)
+    if len(loops) != 1 or chi != 1 or nflip or not boundary_is_injective(uvres.UV, uvres.boundary):
+        raise ParameterizationError(f"verification failed: {len(loops)} boundary loops, χ={chi}, {nflip} flips")
+    metrics = parameterization_metrics(V, cut.F, uvres.UV)
+    area = float(triangle_areas(V, cut.F).sum())
+    seam = seam_edges(cut.F, cut.J, cut.cut_edges)
+    FUV = mesh.FUV[cleaned.fmap] if mesh.FUV is not None else None
+    lap("verify", t)
+    seconds = time.perf_counter() - t0
+
+    meta = {
+        "provenance": {
+            "input": str(path),
+            "input_sha256": mesh.sha256,
+            "texture": mesh.texture_source,
+            "tool": "neuralatlas",
+            "tool_version": __version__,
+            "python": platform.python_version(),
+            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "command": command,
+        },
+        "read_notes": mesh.notes,
+        "cleaning": cleaned.log,
+        "topology_before": top_before.as_dict(),
+        "cut": {"method": cut.method, "cut_edges": int(cut.cut_edges.shape[0]), "seam_edges": int(seam.shape[0])},
+        "parameterization": {"boundary": boundary, "init": uvres.init, "slim_iterations": uvres.slim_iterations,
+                             "log": uvres.log},
+        "summary": {
+            "input_vertices": int(mesh.V.shape[0]),
+            "input_faces": int(mesh.F.shape[0]),
+            "vertices": int(V.shape[0]),
+            "faces": int(cut.F.shape[0]),
+            "genus": top_before.genus,
+            "boundary_loops_before": top_before.boundary_loops,
+            "euler_characteristic_before": top_before.euler_characteristic,
+            "boundary_loops_after": len(loops),
+            "euler_characteristic_after": chi,
+            "area": area,
+            "bijective": True,
+            **metrics,
+            "seconds": round(seconds, 3),
+        },
+        "timings": timings,
+    }
+    logger.info("prepared %s in %.2f s", path, seconds)
+    return PreparedSurface(
+        V=V, F=cut.F, UV=uvres.UV, J=cut.J, vmap=cleaned.vmap, fmap=cleaned.fmap, boundary=uvres.boundary,
+        seam=seam, cut_edges=cut.cut_edges, transform=transform, domain=boundary, FUV=FUV,
+        texture_png=_png_bytes(mesh.texture) if mesh.texture is not None else None, meta=meta,
+    )

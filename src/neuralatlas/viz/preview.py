@@ -1,0 +1,701 @@
+"""Three-panel PNG preview of a surface parameterisation.
+
+:func:`render_parameterization_preview` writes one image: on the left two
+offscreen pyvista renders of the (cut) 3D mesh, textured with a checkerboard
+pulled back from the UV coordinates and with the cut seam drawn in red -- a
+raised 3/4 "front" view and a view of the side the seam runs on; on the right
+the UV layout drawn with matplotlib, filled with the very same checkerboard,
+its boundary in red.  Equal, square-looking checker cells on the
+3D surface mean low distortion; the colour gradient of the checker (hue along
+``u``, brightness along ``v``) shows which part of the surface went where.
+
+pyvista and matplotlib are imported lazily, so importing this module is cheap
+and works without them.
+"""
+from __future__ import annotations
+
+import contextlib
+import ctypes.util
+import logging
+import os
+import pathlib
+import sys
+import tempfile
+import time
+from typing import Any, Iterator, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from neuralatlas.errors import MeshError, NeuralAtlasError, ParameterizationError
+
+__all__ = ["render_parameterization_preview"]
+
+logger = logging.getLogger(__name__)
+
+_BOUNDARIES = ("circle", "square", "free")
+
+#: Light grey used behind both panels (RGB in [0, 1]).
+_BACKGROUND = (0.93, 0.93, 0.94)
+#: Seam / boundary colour; deliberately far from every checker colour.
+_SEAM_RGB = (0.86, 0.08, 0.08)
+#: Most faces for which the UV wireframe is still drawn, per pixel of panel.
+_WIREFRAME_FACES_PER_PIXEL = 1.0 / 40.0
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+
+# ----------------------------------------------------------------------------
+# lazy imports
+# ----------------------------------------------------------------------------
+def _require(module: str) -> Any:
+    """Import ``module`` or raise an :class:`ImportError` naming it."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        package = module.split(".")[0]
+        raise ImportError(
+            f"render_parameterization_preview needs the '{package}' package; "
+            f"install it with `pip install {package}`"
+        ) from exc
+
+
+# ----------------------------------------------------------------------------
+# input validation
+# ----------------------------------------------------------------------------
+def _as_arrays(
+    V: Any, F: Any, UV: Any, seam_edges: Any
+) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    V = np.asarray(V, dtype=np.float64)
+    if V.ndim != 2 or V.shape[1] != 3 or V.shape[0] < 3:
+        raise MeshError(f"V must be a #V by 3 array with #V >= 3, got shape {V.shape}")
+    if not np.all(np.isfinite(V)):
+        raise MeshError("V contains NaN or infinite coordinates")
+
+    F_in = np.asarray(F)
+    if F_in.ndim != 2 or F_in.shape[1] != 3 or F_in.shape[0] < 1:
+        raise MeshError(f"F must be a #F by 3 integer array with #F >= 1, got shape {F_in.shape}")
+    if not np.issubdtype(F_in.dtype, np.integer):
+        if not np.all(np.isfinite(F_in)) or np.any(F_in != np.round(F_in)):
+            raise MeshError("F must contain integer vertex indices")
+    F = F_in.astype(np.int64)
+    if F.min() < 0 or F.max() >= V.shape[0]:
+        raise MeshError(f"F indices must lie in [0, {V.shape[0] - 1}], got [{F.min()}, {F.max()}]")
+
+    UV = np.asarray(UV, dtype=np.float64)
+    if UV.ndim != 2 or UV.shape != (V.shape[0], 2):
+        raise ParameterizationError(f"UV must be a #V by 2 array (#V = {V.shape[0]}), got shape {UV.shape}")
+    if not np.all(np.isfinite(UV)):
+        raise ParameterizationError("UV contains NaN or infinite coordinates")
+    if np.ptp(UV[:, 0]) <= 0 and np.ptp(UV[:, 1]) <= 0:
+        raise ParameterizationError("UV is degenerate: all vertices map to the same point")
+
+    if seam_edges is None:
+        E = np.zeros((0, 2), dtype=np.int64)
+    else:
+        E_in = np.asarray(seam_edges)
+        if E_in.size == 0:
+            E = np.zeros((0, 2), dtype=np.int64)
+        else:
+            if E_in.ndim != 2 or E_in.shape[1] != 2:
+                raise MeshError(f"seam_edges must be a #E by 2 integer array, got shape {E_in.shape}")
+            E = E_in.astype(np.int64)
+            if E.min() < 0 or E.max() >= V.shape[0]:
+                raise MeshError(f"seam_edges indices must lie in [0, {V.shape[0] - 1}]")
+    return V, F, UV, E
+
+
+def _check_options(boundary: str, checker_squares: int, size: Sequence[int]) -> Tuple[int, int, int]:
+    if boundary not in _BOUNDARIES:
+        raise NeuralAtlasError(f"boundary must be one of {', '.join(_BOUNDARIES)}; got {boundary!r}")
+    try:
+        n = int(checker_squares)
+    except (TypeError, ValueError):
+        raise NeuralAtlasError(f"checker_squares must be an integer, got {checker_squares!r}") from None
+    if n != checker_squares or not 1 <= n <= 512:
+        raise NeuralAtlasError(f"checker_squares must be an integer in [1, 512], got {checker_squares!r}")
+    try:
+        width, height = (int(s) for s in size)
+    except (TypeError, ValueError):
+        raise NeuralAtlasError(f"size must be a (width, height) pair of integers, got {size!r}") from None
+    if width < 200 or height < 100 or width > 10000 or height > 10000:
+        raise NeuralAtlasError(f"size must be between (200, 100) and (10000, 10000) pixels, got {size!r}")
+    return n, width, height
+
+
+# ----------------------------------------------------------------------------
+# checkerboard
+# ----------------------------------------------------------------------------
+def _checker_image(n_squares: int, cmap: Any) -> np.ndarray:
+    """Checker texture, ``H by W by 3`` uint8, row 0 at ``v = 0`` (origin lower).
+
+    Dark cells take their hue from ``u`` (the colormap) and get brighter with
+    ``v``; light cells are a pale tint of the same colour, so the pattern is
+    readable and the orientation of the layout is visible.
+    """
+    px = int(np.clip(2048 // n_squares, 4, 64))
+    centres = (np.arange(n_squares) + 0.5) / n_squares  # cell centres in [0, 1]
+    hue = np.asarray(cmap(0.08 + 0.84 * centres))[:, :3]  # (n, 3) colour per u-column
+    shade = 0.62 + 0.38 * centres  # brightness per v-row
+    dark = shade[:, None, None] * hue[None, :, :]  # (v, u, 3)
+    light = 0.72 + 0.28 * dark
+    parity = (np.arange(n_squares)[:, None] + np.arange(n_squares)[None, :]) % 2 == 0
+    cells = np.where(parity[:, :, None], dark, light)
+    img = np.repeat(np.repeat(cells, px, axis=0), px, axis=1)
+    return np.ascontiguousarray(np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8))
+
+
+def _texture_frame(UV: np.ndarray) -> Tuple[np.ndarray, float]:
+    """Lower-left corner and side of the square that holds the UV bounding box."""
+    lo = UV.min(axis=0)
+    side = float(np.max(UV.max(axis=0) - lo))
+    return lo, side
+
+
+# ----------------------------------------------------------------------------
+# boundary loops
+# ----------------------------------------------------------------------------
+def _boundary_loops(F: np.ndarray) -> Tuple[list, bool]:
+    """Boundary loops of a triangle mesh, oriented like its faces.
+
+    Returns ``(loops, clean)``: a list of vertex index arrays, and whether every
+    loop closed without ambiguity (a manifold boundary).
+    """
+    directed = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], axis=0)
+    undirected = np.sort(directed, axis=1)
+    _, inverse, counts = np.unique(undirected, axis=0, return_inverse=True, return_counts=True)
+    bdry = directed[counts[inverse.ravel()] == 1]
+    if len(bdry) == 0:
+        return [], True
+    clean = len(np.unique(bdry[:, 0])) == len(bdry)
+    nxt = dict(zip(bdry[:, 0].tolist(), bdry[:, 1].tolist()))
+    loops = []
+    unvisited = set(nxt)
+    while unvisited:
+        start = unvisited.pop()
+        loop = [start]
+        v = nxt[start]
+        while v != start and v in unvisited:
+            unvisited.discard(v)
+            loop.append(v)
+            v = nxt[v]
+        if v != start:
+            clean = False
+        if len(loop) >= 2:
+            loops.append(np.asarray(loop, dtype=np.int64))
+    loops.sort(key=len, reverse=True)
+    return loops, clean
+
+
+# ----------------------------------------------------------------------------
+# cameras
+# ----------------------------------------------------------------------------
+#: Vertical field of view of both 3D views, in degrees (VTK's default).
+_VIEW_ANGLE = 30.0
+#: Elevation of the front view above the horizon, in degrees.
+_FRONT_ELEVATION = 22.0
+#: Azimuths (degrees from the front axis towards the right axis) tried for the
+#: front view; the one showing the largest projected area wins.
+_FRONT_AZIMUTHS = (30.0, 45.0, 60.0)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    return v / n if n > 0 else v
+
+
+def _face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Area-weighted (unnormalised, twice the area) normals, flipped to point outwards.
+
+    "Outwards" is decided by the sign of the enclosed volume, which is exact
+    for a closed or cut-open surface and sensible for open ones.
+    """
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    volume = float(np.einsum("ij,ij->", V[F[:, 0]] - V.mean(axis=0), fn))
+    return -fn if volume < 0 else fn
+
+
+def _up_axis(V: np.ndarray, F: np.ndarray, fn: np.ndarray) -> int:
+    """Index of the world axis pointing up: +Y unless the mesh is clearly Z-up.
+
+    Most OBJ models are Y-up.  A model is taken to be Z-up (scans, busts,
+    CAD) only when it is clearly tallest along Z *and* stands on a flat base
+    facing -Z that is larger than any base facing -Y.
+    """
+    ext = np.ptp(V, axis=0)
+    if not (ext[2] > 1.25 * ext[1] and ext[2] >= ext[0]):
+        return 1
+    area = np.linalg.norm(fn, axis=1)
+    total = float(area.sum()) or 1.0
+    centres = V[F].mean(axis=1)
+    lo, tol = V.min(axis=0), 0.03 * float(ext.max())
+
+    def base(axis: int) -> float:
+        near = centres[:, axis] - lo[axis] < tol
+        down = -fn[:, axis] > 0.9 * area
+        return float(area[near & down].sum()) / total
+
+    z_base, y_base = base(2), base(1)
+    return 2 if z_base > 0.02 and z_base > 2.0 * y_base else 1
+
+
+def _head_end_signs(V: np.ndarray, up: np.ndarray, front: np.ndarray, right: np.ndarray) -> Tuple[float, float]:
+    """Signs ``(s_front, s_right)`` choosing the quadrant the front view is seen from.
+
+    The default is the ``+front``/``+right`` quadrant.  For a shape that is
+    long horizontally (an animal rather than a figure or a bust) the view is
+    turned towards the end whose top is clearly higher, which is its head far
+    more often than not.
+    """
+    signs = [1.0, 1.0]
+    h = V @ up
+    height = float(np.ptp(h)) or 1.0
+    coords = [V @ front, V @ right]
+    ext = [float(np.ptp(c)) for c in coords]
+    k = int(np.argmax(ext))
+    if ext[k] < 0.9 * height or ext[k] < 1.25 * ext[1 - k]:
+        return signs[0], signs[1]
+    c = coords[k]
+    lo, hi = float(c.min()), float(c.max())
+    top_lo = float(h[c <= lo + 0.2 * ext[k]].max())
+    top_hi = float(h[c >= hi - 0.2 * ext[k]].max())
+    if abs(top_hi - top_lo) > 0.1 * height:
+        signs[k] = 1.0 if top_hi > top_lo else -1.0
+    return signs[0], signs[1]
+
+
+def _front_direction(V: np.ndarray, fn: np.ndarray, up: np.ndarray, front: np.ndarray) -> np.ndarray:
+    """Unit vector from the centre towards the eye of the 3/4 front view.
+
+    A raised 3/4 view from the ``front``/``right`` quadrant (turned towards
+    the head of long shapes), at the azimuth that shows the most surface.  A
+    flat shape is looked at nearly face-on instead.
+    """
+    ext = np.ptp(V, axis=0)
+    flat = int(np.argmin(ext)) if ext.min() < 0.05 * ext.max() else None
+    elevation, azimuths = _FRONT_ELEVATION, _FRONT_AZIMUTHS
+    if flat is not None and abs(float(up[flat])) > 0.5:  # lying flat: look down on it
+        elevation, azimuths = 65.0, (30.0,)
+    elif flat is not None:  # standing flat: look at its face, slightly from above
+        front = np.eye(3)[flat]
+        elevation, azimuths = 15.0, (15.0,)
+    right = np.cross(up, front)
+    if flat is None:
+        s_front, s_right = _head_end_signs(V, up, front, right)
+        front, right = s_front * front, s_right * right
+    el = np.radians(elevation)
+    best, best_area = None, -1.0
+    for az in np.radians(azimuths):
+        d = np.cos(el) * (np.cos(az) * front + np.sin(az) * right) + np.sin(el) * up
+        area = float(np.abs(fn @ d).sum())  # twice the projected (silhouette-ish) area
+        if area > best_area * 1.08:  # prefer the more frontal view unless clearly smaller
+            best, best_area = d, area
+    return _unit(best)
+
+
+def _seam_direction(V: np.ndarray, F: np.ndarray, fn: np.ndarray, E: np.ndarray,
+                    fallback: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """``(focal point, unit eye direction)`` of the view that shows the seam."""
+    centre = 0.5 * (V.min(axis=0) + V.max(axis=0))
+    if not len(E):
+        return centre, fallback
+    used = np.unique(E)
+    focal = V[used].mean(axis=0)
+    vn = np.zeros_like(V)
+    for k in range(3):
+        for c in range(3):
+            vn[:, c] += np.bincount(F[:, k], weights=fn[:, c], minlength=len(V))
+    vn = vn[used]
+    vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+    mean = vn.mean(axis=0)
+    if np.linalg.norm(mean) > 0.25:  # the seam normals agree on a side
+        return focal, _unit(mean)
+    # Normals cancel (e.g. a seam running all around a rim): look from the
+    # side the seam lies on, seen from the centre of the shape.
+    away = focal - centre
+    if np.linalg.norm(away) > 1e-3 * float(np.linalg.norm(np.ptp(V, axis=0))):
+        return focal, _unit(away)
+    return focal, fallback
+
+
+def _view_up(direction: np.ndarray, up: np.ndarray, front: np.ndarray) -> np.ndarray:
+    """World up made orthogonal to ``direction``; ``front`` when looking straight up or down."""
+    for cand in (up, front, np.cross(up, front)):
+        ortho = cand - float(cand @ direction) * direction
+        if np.linalg.norm(ortho) > 0.35:
+            return _unit(ortho)
+    return _unit(ortho)  # pragma: no cover - unreachable for an orthonormal frame
+
+
+def _fit_distance(V: np.ndarray, focal: np.ndarray, direction: np.ndarray, view_up: np.ndarray,
+                  aspect: float, margin: float = 1.06) -> float:
+    """Camera distance from ``focal`` along ``direction`` that frames all of ``V``."""
+    rel = V - focal
+    right = np.cross(direction, view_up)  # screen right (direction points at the eye)
+    tan_half = np.tan(np.radians(_VIEW_ANGLE) / 2.0)
+    depth = rel @ direction
+    need = np.maximum(np.abs(rel @ view_up), np.abs(rel @ right) / max(aspect, 1e-6)) * margin / tan_half
+    dist = float(np.max(depth + need))
+    diag = float(np.linalg.norm(np.ptp(V, axis=0))) or 1.0
+    return max(dist, float(depth.max()) + 0.05 * diag)
+
+
+def _cameras(V: np.ndarray, F: np.ndarray, E: np.ndarray, aspect: float) -> list:
+    """``[(label, position, focal, view_up), ...]`` for the front and the seam view."""
+    fn = _face_normals(V, F)
+    up_i = _up_axis(V, F, fn)
+    up = np.eye(3)[up_i]
+    front = np.array([0.0, 0.0, 1.0]) if up_i == 1 else np.array([0.0, -1.0, 0.0])
+    centre = 0.5 * (V.min(axis=0) + V.max(axis=0))
+
+    d_front = _front_direction(V, fn, up, front)
+    back = -d_front
+    back = _unit(back - 2.0 * float(back @ up) * up)  # behind, but still from above
+    focal_seam, d_seam = _seam_direction(V, F, fn, E, back)
+
+    views = []
+    for label, focal, d in (("front", centre, d_front),
+                            ("seam side" if len(E) else "back", focal_seam, d_seam)):
+        vu = _view_up(d, up, front if float(d @ up) < 0 else -front)
+        dist = _fit_distance(V, focal, d, vu, aspect)
+        views.append((label, focal + dist * d, focal, vu))
+    return views
+
+
+# ----------------------------------------------------------------------------
+# the panels
+# ----------------------------------------------------------------------------
+@contextlib.contextmanager
+def _prefer_egl_without_display() -> Iterator[None]:
+    """Let VTK pick EGL directly when there is no X display and EGL loads.
+
+    Without this VTK first tries X, logs "bad X server connection" and only
+    then falls back to EGL.  The environment is restored on exit; the window
+    class is chosen when the render window is created, inside this block.
+    """
+    change = (
+        sys.platform.startswith("linux")
+        and not os.environ.get("DISPLAY")
+        and "VTK_DEFAULT_OPENGL_WINDOW" not in os.environ
+        and ctypes.util.find_library("EGL") is not None
+    )
+    if change:
+        os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = "vtkEGLRenderWindow"
+    try:
+        yield
+    finally:
+        if change:
+            os.environ.pop("VTK_DEFAULT_OPENGL_WINDOW", None)
+
+
+def _render_3d(
+    V: np.ndarray,
+    F: np.ndarray,
+    tcoords: np.ndarray,
+    texture_img: np.ndarray,
+    E: np.ndarray,
+    window: Tuple[int, int],
+    supersample: int = 2,
+) -> Tuple[list, list]:
+    """Offscreen pyvista renders of the textured mesh from the front and the seam side.
+
+    Returns ``(images, labels)``: one ``H by W by 3`` uint8 image per view
+    (each ``window`` pixels) and the views' names.  Both views are drawn in one
+    render window (two viewports), ``supersample`` times larger (lines
+    included) and box-filtered down, which anti-aliases edges, seam and
+    texture alike.
+    """
+    pv = _require("pyvista")
+    ss = max(1, int(supersample))
+    width, height = int(window[0]), int(window[1])
+    views = _cameras(V, F, E, width / max(height, 1))
+
+    faces = np.empty((F.shape[0], 4), dtype=np.int64)
+    faces[:, 0] = 3
+    faces[:, 1:] = F
+    mesh = pv.PolyData(V, faces.ravel())
+    mesh.active_texture_coordinates = tcoords.astype(np.float32)
+
+    texture = pv.Texture(texture_img[::-1])  # pyvista puts numpy row 0 at the top
+    texture.interpolate = True
+    texture.mipmap = True
+
+    diag = float(np.linalg.norm(np.ptp(V, axis=0))) or 1.0
+    used = np.unique(E) if len(E) else None
+    if used is not None:
+        # Build the lines explicitly: pv.PolyData(points) alone would also
+        # add a vertex cell per point.
+        cells = np.empty((len(E), 3), dtype=np.int64)
+        cells[:, 0] = 2
+        cells[:, 1:] = np.searchsorted(used, E)
+        cells = cells.ravel()
+
+    n = len(views)
+    with _prefer_egl_without_display():
+        plotter = pv.Plotter(off_screen=True, window_size=[n * width * ss, height * ss], shape=(1, n), border=False)
+    try:
+        plotter.set_background(_BACKGROUND)
+        for i, (_, position, focal, view_up) in enumerate(views):
+            plotter.subplot(0, i)
+            plotter.add_mesh(
+                mesh,
+                texture=texture,
+                smooth_shading=True,
+                ambient=0.25,
+                diffuse=0.8,
+                specular=0.08,
+                specular_power=20.0,
+                reset_camera=False,
+            )
+            cam = plotter.camera
+            cam.view_angle = _VIEW_ANGLE
+            cam.focal_point = tuple(focal)
+            cam.position = tuple(position)
+            cam.up = tuple(view_up)
+            plotter.renderer.reset_camera_clipping_range()
+            if used is not None:
+                # Lift the seam a hair towards this view's eye so that it wins
+                # the depth test against the surface it lies on (no global VTK
+                # state touched).
+                to_eye = np.asarray(position, dtype=np.float64)[None, :] - V[used]
+                to_eye /= np.maximum(np.linalg.norm(to_eye, axis=1, keepdims=True), 1e-300)
+                seam = pv.PolyData(V[used] + 2e-3 * diag * to_eye, lines=cells)
+                plotter.add_mesh(
+                    seam,
+                    color=_SEAM_RGB,
+                    line_width=ss * max(2.5, min(width, height) / 150.0),
+                    lighting=False,
+                    reset_camera=False,
+                )
+                plotter.renderer.reset_camera_clipping_range()
+        img = np.asarray(plotter.screenshot(return_img=True))
+    finally:
+        plotter.close()
+    img = img[..., :3].astype(np.float32)
+    if ss > 1:
+        h, w = (img.shape[0] // ss) * ss, (img.shape[1] // ss) * ss
+        img = img[:h, :w].reshape(h // ss, ss, w // ss, ss, 3).mean(axis=(1, 3))
+    img = np.clip(img + 0.5, 0, 255).astype(np.uint8)
+    step = img.shape[1] // n
+    return [np.ascontiguousarray(img[:, i * step:(i + 1) * step]) for i in range(n)], [v[0] for v in views]
+
+
+def _draw_uv(
+    ax: Any,
+    F: np.ndarray,
+    UV: np.ndarray,
+    texture_img: np.ndarray,
+    lo: np.ndarray,
+    side: float,
+    boundary: str,
+    panel_pixels: float,
+) -> None:
+    """Draw the UV layout filled with the checker texture onto ``ax``."""
+    from matplotlib.patches import Circle, PathPatch
+    from matplotlib.path import Path
+
+    loops, clean = _boundary_loops(F)
+    tri_count = F.shape[0]
+
+    if loops and clean:
+        # The checker image clipped to the layout: exact and fast for any #F.
+        verts, codes = [], []
+        for loop in loops:
+            pts = UV[loop]
+            verts.append(np.vstack([pts, pts[:1]]))
+            c = np.full(len(pts) + 1, Path.LINETO, dtype=np.uint8)
+            c[0], c[-1] = Path.MOVETO, Path.CLOSEPOLY
+            codes.append(c)
+        clip = PathPatch(Path(np.concatenate(verts), np.concatenate(codes)), transform=ax.transData)
+        im = ax.imshow(
+            texture_img,
+            origin="lower",
+            extent=(lo[0], lo[0] + side, lo[1], lo[1] + side),
+            interpolation="antialiased",
+            zorder=1,
+        )
+        im.set_clip_path(clip)
+    else:
+        # Ragged or closed boundary: colour each face by its UV centroid.
+        logger.debug("UV boundary is not a set of clean loops; using per-face colours")
+        n = texture_img.shape[0]
+        cen = UV[F].mean(axis=1)
+        idx = np.clip(((cen - lo) / side * n).astype(np.int64), 0, n - 1)
+        colours = texture_img[idx[:, 1], idx[:, 0]] / 255.0
+        from matplotlib.collections import PolyCollection
+
+        ax.add_collection(PolyCollection(UV[F], facecolors=colours, edgecolors="face", linewidths=0.2, zorder=1))
+
+    if tri_count <= panel_pixels * _WIREFRAME_FACES_PER_PIXEL:
+        ax.triplot(UV[:, 0], UV[:, 1], F, color=(0.15, 0.15, 0.2), linewidth=0.35, alpha=0.35, zorder=2)
+
+    for loop in loops:
+        pts = UV[np.append(loop, loop[0])]
+        ax.plot(pts[:, 0], pts[:, 1], color=_SEAM_RGB, linewidth=1.8, solid_joinstyle="round", zorder=3)
+
+    xmin, ymin = UV.min(axis=0)
+    xmax, ymax = UV.max(axis=0)
+    if boundary == "circle":
+        ax.add_patch(Circle((0.0, 0.0), 1.0, fill=False, linestyle=(0, (5, 4)), linewidth=1.0,
+                            edgecolor=(0.35, 0.35, 0.4), zorder=4))
+        xmin, ymin = min(xmin, -1.0), min(ymin, -1.0)
+        xmax, ymax = max(xmax, 1.0), max(ymax, 1.0)
+    pad = 0.04 * max(xmax - xmin, ymax - ymin)
+    ax.set_xlim(xmin - pad, xmax + pad)
+    ax.set_ylim(ymin - pad, ymax + pad)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_axis_off()
+
+
+# ----------------------------------------------------------------------------
+# public API
+# ----------------------------------------------------------------------------
+def render_parameterization_preview(
+    V: np.ndarray,
+    F: np.ndarray,
+    UV: np.ndarray,
+    path: PathLike,
+    *,
+    seam_edges: Optional[np.ndarray] = None,
+    boundary: str = "circle",
+    title: Optional[str] = None,
+    checker_squares: int = 16,
+    size: Tuple[int, int] = (1500, 600),
+) -> pathlib.Path:
+    """Write a three-panel PNG preview of a parameterisation.
+
+    The two left panels are the 3D mesh rendered offscreen with pyvista,
+    textured with a checkerboard pulled back from ``UV`` and with the cut seam
+    drawn as thick red lines: a raised 3/4 "front" view (up is +Y, or +Z for a
+    shape that is clearly Z-up) and a "seam side" view looking at the seam's
+    centroid along the mean outward normal of the seam vertices (without a
+    seam, the back).  The right panel is the UV layout drawn with matplotlib,
+    filled with the same checkerboard, its boundary loop in red and, for
+    ``boundary="circle"``, the unit circle dashed for reference.
+
+    Parameters
+    ----------
+    V : numpy.ndarray
+        #V by 3 float, vertex positions of the (cut) mesh.
+    F : numpy.ndarray
+        #F by 3 int, triangle vertex indices into ``V``.
+    UV : numpy.ndarray
+        #V by 2 float, the (bijective) parameterisation of every vertex, e.g.
+        onto the unit disk, a square or a free-boundary polygon.
+    path : str or os.PathLike
+        Where to write the PNG.  Missing parent directories are created; the
+        file is written atomically (temporary file in the same directory, then
+        :func:`os.replace`).
+    seam_edges : numpy.ndarray, optional
+        #E by 2 int, mesh edges (indices into ``V``) forming the cut seam, drawn
+        in red on the 3D views.  ``None`` or empty draws no seam.
+    boundary : {"circle", "square", "free"}
+        Kind of UV domain; ``"circle"`` adds the dashed unit circle.
+    title : str, optional
+        Text written above all panels.
+    checker_squares : int
+        Number of checker squares across the longer side of the UV bounding
+        box (the squares are square in UV).
+    size : tuple of int
+        ``(width, height)`` of the PNG in pixels; each of the three panels
+        gets a third of the width.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``, as a :class:`pathlib.Path`.
+
+    Raises
+    ------
+    ImportError
+        If pyvista or matplotlib is not installed.
+    neuralatlas.errors.MeshError
+        If ``V``, ``F`` or ``seam_edges`` have the wrong shape or bad values.
+    neuralatlas.errors.ParameterizationError
+        If ``UV`` has the wrong shape, non-finite values or is degenerate.
+    neuralatlas.errors.NeuralAtlasError
+        If an option (``boundary``, ``checker_squares``, ``size``) is invalid.
+    """
+    t0 = time.perf_counter()
+    V, F, UV, E = _as_arrays(V, F, UV, seam_edges)
+    n_squares, width, height = _check_options(boundary, checker_squares, size)
+    out = pathlib.Path(os.fspath(path))
+
+    _require("pyvista")
+    _require("matplotlib")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    import matplotlib as mpl
+
+    texture_img = _checker_image(n_squares, mpl.colormaps["viridis"])
+    lo, side = _texture_frame(UV)
+    tcoords = (UV - lo) / side  # in [0, 1] x [0, aspect], squares stay square
+
+    dpi = 100.0
+    title_px = int(round(min(0.09 * height, 56))) if title else 0
+    caption_px = int(round(min(0.05 * height, 30)))
+    view_w = width // 3  # each of the two 3D views
+    panel_w = 2 * view_w  # both 3D views together; the UV layout gets the rest
+    panel_h = height - title_px
+
+    t1 = time.perf_counter()
+    shots, labels = _render_3d(V, F, tcoords, texture_img, E, (view_w, panel_h - caption_px))
+    t2 = time.perf_counter()
+
+    fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi, facecolor=_BACKGROUND)
+    FigureCanvasAgg(fig)
+
+    fs = max(7.0, min(11.0, height / 60.0))
+    for i, (shot, label) in enumerate(zip(shots, labels)):
+        ax3d = fig.add_axes((i * view_w / width, caption_px / height, view_w / width,
+                             (panel_h - caption_px) / height))
+        ax3d.imshow(shot, interpolation="antialiased", aspect="auto")
+        ax3d.set_axis_off()
+        ax3d.text(0.03, 0.985, label, transform=ax3d.transAxes, fontsize=fs * 0.95, color=(0.42, 0.42, 0.47),
+                  ha="left", va="top", fontstyle="italic")
+
+    margin = 0.035 * min(width - panel_w, panel_h)
+    ax_uv = fig.add_axes(
+        (
+            (panel_w + margin) / width,
+            (caption_px + margin * 0.5) / height,
+            (width - panel_w - 2 * margin) / width,
+            (panel_h - caption_px - 1.5 * margin) / height,
+        )
+    )
+    ax_uv.set_facecolor(_BACKGROUND)
+    _draw_uv(ax_uv, F, UV, texture_img, lo, side, boundary, float((width - panel_w) * panel_h))
+
+    # Thin dividers (fainter between the two 3D views) and captions.
+    for x, shade in ((view_w, 0.86), (panel_w, 0.78)):
+        fig.add_artist(
+            mpl.lines.Line2D([x / width] * 2, [0.03, panel_h / height - 0.03], transform=fig.transFigure,
+                             color=(shade, shade, shade + 0.02), linewidth=1.0)
+        )
+    seam_txt = f" · seam {len(E):,} edges" if len(E) else ""
+    fig.text(0.012, 0.015, f"3D · {V.shape[0]:,} vertices · {F.shape[0]:,} faces{seam_txt}",
+             fontsize=fs, color=(0.3, 0.3, 0.35), ha="left", va="bottom")
+    fig.text(0.988, 0.015, f"UV · {boundary} boundary · {n_squares}×{n_squares} checker",
+             fontsize=fs, color=(0.3, 0.3, 0.35), ha="right", va="bottom")
+    if title:
+        fig.text(0.5, 1.0 - 0.5 * title_px / height, title, fontsize=max(10.0, min(18.0, title_px * 0.45)),
+                 ha="center", va="center", color=(0.12, 0.12, 0.15), fontweight="bold")
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = tempfile.NamedTemporaryFile(dir=out.parent, prefix=f".{out.name}.", suffix=".png", delete=False)
+    tmp_path = pathlib.Path(tmp.name)
+    try:
+        with tmp:
+            fig.savefig(tmp, format="png", dpi=dpi, facecolor=_BACKGROUND)
+        os.chmod(tmp_path, 0o644)
+        os.replace(tmp_path, out)
+    except BaseException:
+        tmp_path.unlink(missing_ok=True)
+        raise
+    t3 = time.perf_counter()
+    logger.info(
+        "wrote parameterisation preview %s (%d faces; prepare %.2fs, 3D %.2fs, layout+save %.2fs)",
+        out, F.shape[0], t1 - t0, t2 - t1, t3 - t2,
+    )
+    return out
