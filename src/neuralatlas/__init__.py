@@ -41,4 +41,8 @@ def load(path):
         from .prepared import PreparedSurface
 
         return PreparedSurface.load(path)
+    if kind == "neural_surface_map":
+        from .maps.surface_map import NeuralSurfaceMap
+
+        return NeuralSurfaceMap.load(path)
     raise FormatError(f"{path}: unknown neuralatlas file kind {kind!r}")

@@ -124,8 +124,8 @@ class PreparedSurface:
         return uv, d / self.transform.scale
 
     # ------------------------------------------------------------------ I/O
-    def save(self, path: str | Path) -> Path:
-        """Write the surface to one self-describing ``.npz`` file (atomically)."""
+    def to_arrays(self) -> tuple[dict, dict, dict]:
+        """``(arrays, descriptions, meta)`` as stored in a file (also embedded in map files)."""
         arrays = {k: getattr(self, k) for k in ("V", "F", "UV", "J", "vmap", "fmap", "boundary", "seam", "cut_edges")}
         if self.FUV is not None:
             arrays["FUV"] = self.FUV
@@ -139,12 +139,23 @@ class PreparedSurface:
             "scale": float(self.transform.scale),
             "matrix": self.transform.matrix().tolist(),
         }
-        return write_npz(path, kind=KIND, version=VERSION, arrays=arrays, descriptions=_DESCRIPTIONS, meta=meta)
+        return arrays, {k: _DESCRIPTIONS[k] for k in arrays}, meta
+
+    def save(self, path: str | Path) -> Path:
+        """Write the surface to one self-describing ``.npz`` file (atomically)."""
+        arrays, descriptions, meta = self.to_arrays()
+        return write_npz(path, kind=KIND, version=VERSION, arrays=arrays, descriptions=descriptions, meta=meta)
 
     @classmethod
     def load(cls, path: str | Path) -> "PreparedSurface":
         """Read a file written by :meth:`save`. Raises :class:`FormatError` if it is not one."""
         arrays, meta = read_npz(path, kind=KIND, max_version=VERSION)
+        return cls.from_arrays(arrays, meta, source=str(path))
+
+    @classmethod
+    def from_arrays(cls, arrays: dict, meta: dict, *, source: str = "<arrays>") -> "PreparedSurface":
+        """Inverse of :meth:`to_arrays`, validating the arrays."""
+        path = source
         required = ("V", "F", "UV", "J", "vmap", "fmap", "boundary", "seam", "cut_edges")
         missing = [k for k in required if k not in arrays]
         if missing:

@@ -95,6 +95,99 @@ def _prepare_text(doc: dict) -> str:
     return "\n".join(lines)
 
 
+def _load_or_prepare(path: str, command_line: str | None):
+    """A prepared surface from a ``.npz`` result, or prepared from a mesh file."""
+    from ..io.npzfile import read_meta
+    from ..prepared import PreparedSurface
+    from ..preparation import prepare
+
+    if path.endswith(".npz"):
+        kind = read_meta(path).get("kind")
+        if kind != "prepared_surface":
+            from ..errors import FormatError
+
+            raise FormatError(f"{path}: is a {kind!r} file, expected a mesh or a prepared surface")
+        return PreparedSurface.load(path)
+    return prepare(path, command=command_line)
+
+
+def _load_map(path: str):
+    from ..maps.surface_map import NeuralSurfaceMap
+
+    return NeuralSurfaceMap.load(path)
+
+
+def _error_png(phi, out: Path) -> Path:
+    from ..viz.maps import render_error_map
+
+    return render_error_map(phi, _preview_path(out))
+
+
+def cmd_fit(args: argparse.Namespace) -> int:
+    import torch
+
+    from ..maps import evaluate_map, fit_surface_map, peak_rss_mb, preset
+
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    t0 = time.perf_counter()
+    surf = _load_or_prepare(args.input, args.command_line)
+    overrides = {"budget_s": args.budget}
+    if args.steps is not None:
+        overrides["steps"] = args.steps
+    cfg = preset(args.preset, **overrides)
+    phi = fit_surface_map(surf, cfg, seed=args.seed, device=args.device, progress=not args.json,
+                          checkpoint=args.checkpoint, resume=args.resume)
+    fit_seconds = time.perf_counter() - t0
+    metrics = evaluate_map(phi)
+    phi.meta["metrics"] = metrics
+    phi.meta["command"] = args.command_line
+    out = Path(args.output)
+    phi.save(out)
+    doc = {"output": str(out), "preset": args.preset, **metrics,
+           "seconds": round(fit_seconds, 3), "iterations": phi.meta["fit"]["iterations"],
+           "stop_reason": phi.meta["fit"]["stop_reason"], "file_bytes": out.stat().st_size,
+           "peak_rss_mb": peak_rss_mb()}
+    if not args.no_preview:
+        doc["preview"] = str(_error_png(phi, out))
+    _report(args, doc, _fit_text)
+    return 0
+
+
+def _fit_text(doc: dict) -> str:
+    return "\n".join([
+        f"fit {doc['output']} ({doc.get('preset', '')}) in {doc['seconds']:.1f} s, {doc['iterations']} iterations",
+        f"  error     mean {doc['mean_error_rel']:.2e}, p95 {doc['p95_error_rel']:.2e}, max {doc['max_error_rel']:.2e}"
+        " (of the bounding-box diagonal)",
+        f"  normals   mean {doc['normal_error_deg_mean']:.2f}°, p95 {doc['normal_error_deg_p95']:.2f}°",
+        f"  chamfer   {doc['chamfer_rel']:.2e}",
+        f"  model     {doc['parameters']} parameters, {doc['bytes']} bytes; peak RSS {doc['peak_rss_mb']} MB",
+    ] + ([f"  preview   {doc['preview']}"] if doc.get("preview") else []))
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from ..maps import evaluate_map, peak_rss_mb
+
+    t0 = time.perf_counter()
+    phi = _load_map(args.map)
+    metrics = evaluate_map(phi, samples=args.samples, resolution=args.resolution)
+    fit = phi.meta.get("fit", {})
+    doc = {"output": args.map, **metrics, "seconds": fit.get("seconds"), "iterations": fit.get("iterations"),
+           "eval_seconds": round(time.perf_counter() - t0, 3), "peak_rss_mb": peak_rss_mb()}
+    _report(args, doc, _fit_text)
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from ..maps import export_mesh, write_obj
+
+    phi = _load_map(args.map)
+    V, F, UV = export_mesh(phi, resolution=args.resolution, space="input")
+    write_obj(args.output, V, F, UV)
+    doc = {"output": args.output, "vertices": int(V.shape[0]), "faces": int(F.shape[0])}
+    _report(args, doc, lambda d: f"exported {d['output']}: {d['vertices']} vertices, {d['faces']} faces")
+    return 0
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     from ..io.npzfile import read_npz
 
@@ -155,6 +248,35 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("file")
     si.add_argument("--json", action="store_true")
     si.set_defaults(func=cmd_info)
+
+    sf = sub.add_parser("fit", parents=[common], help="overfit a neural surface map φ: Ω → R³ (Eq. 1)",
+                        description="Fit a neural surface map to a mesh (prepared on the fly) or a prepared surface.")
+    sf.add_argument("input", metavar="MESH_OR_PREPARED")
+    sf.add_argument("-o", "--output", required=True, help="output map .npz (an error PNG is written next to it)")
+    sf.add_argument("--preset", choices=["fast", "paper"], default="fast")
+    sf.add_argument("--budget", type=float, default=60.0, help="wall-clock budget in seconds (default 60)")
+    sf.add_argument("--steps", type=int, help="exact number of optimisation steps (reproducible; overrides --budget)")
+    sf.add_argument("--seed", type=int, default=0)
+    sf.add_argument("--device", help="cpu or cuda (default: cuda when available)")
+    sf.add_argument("--checkpoint", help="write a resumable checkpoint here every 30 s")
+    sf.add_argument("--resume", help="resume from a checkpoint")
+    sf.add_argument("--no-preview", action="store_true")
+    sf.add_argument("--json", action="store_true")
+    sf.set_defaults(func=cmd_fit)
+
+    se = sub.add_parser("eval", parents=[common], help="accuracy of a fitted map against its surface")
+    se.add_argument("map")
+    se.add_argument("--samples", type=int, default=100_000)
+    se.add_argument("--resolution", type=int, default=256, help="export resolution used for the Chamfer distance")
+    se.add_argument("--json", action="store_true")
+    se.set_defaults(func=cmd_eval)
+
+    sx = sub.add_parser("export", parents=[common], help="mesh of φ over a triangulated disk (OBJ with UVs)")
+    sx.add_argument("map")
+    sx.add_argument("-o", "--output", required=True)
+    sx.add_argument("--resolution", type=int, default=256)
+    sx.add_argument("--json", action="store_true")
+    sx.set_defaults(func=cmd_export)
 
     sd = sub.add_parser("demo", parents=[common], help="run the main job on the embedded spot mesh")
     sd.add_argument("-o", "--output", default="out/demo", help="output folder (default out/demo)")
