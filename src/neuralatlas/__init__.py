@@ -41,6 +41,14 @@ def load(path):
         from .prepared import PreparedSurface
 
         return PreparedSurface.load(path)
+    if kind == "neural_parameterization":
+        from .maps.parametrize import NeuralParameterization
+
+        return NeuralParameterization.load(path)
+    if kind == "surface_map_pair":
+        from .maps.pair import SurfacePair
+
+        return SurfacePair.load(path)
     if kind == "neural_surface_map":
         from .maps.surface_map import NeuralSurfaceMap
 

@@ -60,8 +60,61 @@ def _png_bytes(image: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
+def _cut_through(cleaned, top, keypoints, notes: list):
+    """Cleaned-mesh vertices of the cut keypoints and the cut edges through them (closed genus 0)."""
+    from scipy.spatial import cKDTree
+
+    from .geometry.cut import path_through_vertices
+    from .io.keypoints import KeypointError, Keypoints, read_keypoints
+
+    kp = keypoints if isinstance(keypoints, Keypoints) else read_keypoints(keypoints)
+    if top.boundary_loops > 0 or top.genus > 0:
+        notes.append(f"--cut-through ignored: the surface has genus {top.genus} and {top.boundary_loops} boundary "
+                     "loops (open surfaces keep their natural boundary)")
+        return None, None
+    diag = float(np.linalg.norm(cleaned.V.max(0) - cleaned.V.min(0)))
+    if kp.indices is not None:
+        n_in = cleaned.vmap.shape[0]
+        if (kp.indices >= n_in).any():
+            raise KeypointError(f"{kp.source}: vertex index {int(kp.indices.max())} out of range "
+                                f"(the mesh has {n_in} vertices)")
+        c = cleaned.vmap[kp.indices]
+        if (c < 0).any():
+            raise KeypointError(f"{kp.source}: keypoint vertex {int(kp.indices[c < 0][0])} was removed by cleaning")
+    else:
+        d, c = cKDTree(cleaned.V).query(kp.points)
+        if (d > 0.02 * diag).any():
+            raise KeypointError(f"{kp.source}: a cut keypoint is {d.max() / diag:.3g} of the diagonal from the mesh")
+    return np.asarray(c, dtype=np.int64), path_through_vertices(cleaned.V, cleaned.F, c)
+
+
+def _landmark_boundary(cut, c: np.ndarray, V: np.ndarray):
+    """Positions of the cut keypoints' copies on the boundary loop, and their angles (equally spaced)."""
+    from .geometry.parameterize import boundary_to_circle_with_landmarks
+
+    bnd = boundary_loops(cut.F)[0]
+    n = len(c)
+    expected = list(c) + list(c[-2:0:-1])
+    labels = cut.J[bnd]
+    start = int(np.where(labels == c[0])[0][0])
+    bnd = np.roll(bnd, -start)
+    labels = cut.J[bnd]
+    pos = [i for i, l in enumerate(labels.tolist()) if l in set(c.tolist())]
+    if [int(labels[i]) for i in pos] != [int(x) for x in expected]:
+        raise ParameterizationError("the cut keypoints do not appear on the boundary in the expected order")
+    angles = 2 * np.pi * np.arange(len(pos)) / len(pos)
+    return bnd, np.asarray(pos), angles, boundary_to_circle_with_landmarks(V, bnd, np.asarray(pos), angles)
+
+
+def _reorder(bnd: np.ndarray, bnd_uv: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Positions given along ``bnd`` re-ordered to follow ``boundary_loops(F)[0]``."""
+    loop = boundary_loops(F)[0]
+    where = {int(v): i for i, v in enumerate(bnd.tolist())}
+    return bnd_uv[[where[int(v)] for v in loop.tolist()]]
+
+
 def prepare(path: str | Path, *, boundary: str = "circle", texture: str | Path | None = None,
-            slim_iterations: int = 20, command: Optional[str] = None) -> PreparedSurface:
+            slim_iterations: int = 20, command: Optional[str] = None, cut_through=None) -> PreparedSurface:
     """Turn a mesh file into a prepared surface.
 
     Parameters
@@ -77,6 +130,11 @@ def prepare(path: str | Path, *, boundary: str = "circle", texture: str | Path |
         SLIM refinement iterations.
     command
         The command line that asked for it, recorded as provenance.
+    cut_through
+        A keypoint file (or :class:`~neuralatlas.io.keypoints.Keypoints`) for closed
+        genus-0 surfaces: the cut runs along shortest paths through the keypoints in
+        order, which land on the circle at equally spaced angles (k₁, …, k_n, k_{n−1}, …, k₂),
+        so two shapes cut through corresponding keypoints get consistent disks.
 
     Returns
     -------
@@ -103,11 +161,26 @@ def prepare(path: str | Path, *, boundary: str = "circle", texture: str | Path |
     cleaned = clean_mesh(mesh.V, mesh.F)
     t = lap("clean", t)
     top_before = topology_report(cleaned.F)
-    cut = cut_to_disk(cleaned.V, cleaned.F)
+    c, cut_edges = (None, None)
+    if cut_through is not None:
+        if boundary != "circle":
+            raise ParameterizationError("--cut-through works with the circle boundary")
+        c, cut_edges = _cut_through(cleaned, top_before, cut_through, mesh.notes)
+    cut = cut_to_disk(cleaned.V, cleaned.F, cut_edges=cut_edges)
+    if cut_edges is not None:
+        cut.method = f"shortest paths through {len(c)} keypoints"
     t = lap("cut", t)
     transform = area_normalization(cut.V, cut.F)
     V = transform.apply(cut.V)
-    uvres = parameterize_disk(V, cut.F, boundary=boundary, slim_iterations=slim_iterations)
+    landmarks = None
+    if c is not None:
+        bnd, pos, angles, bnd_uv = _landmark_boundary(cut, c, V)
+        uvres = parameterize_disk(V, cut.F, boundary=boundary, slim_iterations=slim_iterations,
+                                  boundary_uv=_reorder(bnd, bnd_uv, cut.F))
+        landmarks = {"cleaned_vertices": c.tolist(), "boundary_vertices": bnd[pos].tolist(),
+                     "angles": angles.tolist()}
+    else:
+        uvres = parameterize_disk(V, cut.F, boundary=boundary, slim_iterations=slim_iterations)
     t = lap("parameterize", t)
 
     # verification
@@ -137,7 +210,8 @@ def prepare(path: str | Path, *, boundary: str = "circle", texture: str | Path |
         "read_notes": mesh.notes,
         "cleaning": cleaned.log,
         "topology_before": top_before.as_dict(),
-        "cut": {"method": cut.method, "cut_edges": int(cut.cut_edges.shape[0]), "seam_edges": int(seam.shape[0])},
+        "cut": {"method": cut.method, "cut_edges": int(cut.cut_edges.shape[0]), "seam_edges": int(seam.shape[0]),
+                "landmarks": landmarks},
         "parameterization": {"boundary": boundary, "init": uvres.init, "slim_iterations": uvres.slim_iterations,
                              "log": uvres.log},
         "summary": {

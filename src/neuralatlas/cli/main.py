@@ -188,6 +188,115 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_parametrize(args: argparse.Namespace) -> int:
+    from ..maps.parametrize import ParametrizeConfig, parametrize
+
+    phi = _load_map(args.map)
+    cfg = ParametrizeConfig(energy=args.energy, boundary=args.boundary, budget_s=args.budget, steps=args.steps)
+    t0 = time.perf_counter()
+    res = parametrize(phi, cfg, seed=args.seed, progress=not args.json)
+    res.meta["command"] = args.command_line
+    res.save(args.output)
+    m = res.meta["metrics"]
+    doc = {"output": args.output, "energy": args.energy, "boundary": args.boundary, **m,
+           "total_seconds": round(time.perf_counter() - t0, 3)}
+    _report(args, doc, _param_text)
+    return 0
+
+
+def _param_text(d: dict) -> str:
+    rows = [("ours (neural h)", d), ("SLIM free boundary", d["slim_free"]), ("input (SLIM, circle)", d["input"])]
+    lines = [f"parametrized {d['output']} ({d['energy']}, {d['boundary']} boundary) in {d['seconds']:.1f} s",
+             f"  {'':22s} {'d_iso median':>12s} {'d_iso mean':>11s} {'d_conf median':>13s} {'flips':>6s}"]
+    for name, r in rows:
+        lines.append(f"  {name:22s} {r['d_iso_median']:12.3f} {r['d_iso_mean']:11.3f} {r['d_conf_median']:13.3f} "
+                     f"{r['flipped_triangles']:6d}")
+    return "\n".join(lines)
+
+
+def _map_for(path: str, cut: str | None, fit_budget: float, seed: int, command_line: str | None):
+    """A fitted map from a map file, or prepared (cut through ``cut``) and fitted from a mesh."""
+    from ..io.npzfile import read_meta
+    from ..maps import fit_surface_map, preset
+    from ..preparation import prepare
+
+    if path.endswith(".npz"):
+        kind = read_meta(path).get("kind")
+        if kind == "neural_surface_map":
+            return _load_map(path)
+        if kind == "prepared_surface":
+            from ..prepared import PreparedSurface
+
+            surf = PreparedSurface.load(path)
+        else:
+            from ..errors import FormatError
+
+            raise FormatError(f"{path}: is a {kind!r} file, expected a mesh or a fitted map")
+    else:
+        surf = prepare(path, cut_through=cut, command=command_line)
+    return fit_surface_map(surf, preset("fast", budget_s=fit_budget), seed=seed)
+
+
+def cmd_map(args: argparse.Namespace) -> int:
+    from ..errors import NeuralAtlasError
+    from ..io.keypoints import read_keypoints
+    from ..maps.analytic import analytic_target
+    from ..maps.pair import map_surfaces
+    from ..maps.surface_to_surface import pair_preset
+
+    if (args.target is None) == (args.tgt is None):
+        raise NeuralAtlasError("give either a target mesh/map or --target catenoid|enneper|peano")
+    t0 = time.perf_counter()
+    kps = read_keypoints(args.keypoints_src) if args.keypoints_src else None
+    kpt = read_keypoints(args.keypoints_tgt) if args.keypoints_tgt else None
+    if (kps is None) != (kpt is None):
+        raise NeuralAtlasError("give both --keypoints-src and --keypoints-tgt, or neither")
+    if kps is not None and len(kps) != len(kpt):
+        raise NeuralAtlasError(f"keypoint counts differ: {len(kps)} in {args.keypoints_src}, "
+                               f"{len(kpt)} in {args.keypoints_tgt}")
+    src = _map_for(args.src, args.cut_src or args.keypoints_src, args.fit_budget, args.seed, args.command_line)
+    tgt = (analytic_target(args.target) if args.target else
+           _map_for(args.tgt, args.cut_tgt or args.keypoints_tgt, args.fit_budget, args.seed, args.command_line))
+    held = None
+    if args.heldout_src or args.heldout_tgt:
+        if not (args.heldout_src and args.heldout_tgt):
+            raise NeuralAtlasError("give both --heldout-src and --heldout-tgt")
+        held = (read_keypoints(args.heldout_src), read_keypoints(args.heldout_tgt))
+    cfg = pair_preset(args.preset, energy=args.energy, budget_s=args.budget,
+                      **({"steps": args.steps} if args.steps is not None else {}))
+    pair = map_surfaces(src, tgt, kps, kpt, cfg, seed=args.seed, heldout=held)
+    pair.meta["command"] = args.command_line
+    pair.save(args.output)
+    doc = {"output": args.output, **pair.meta["metrics"], "total_seconds": round(time.perf_counter() - t0, 3)}
+    _report(args, doc, _map_text)
+    return 0
+
+
+def _map_text(d: dict) -> str:
+    def row(name, r):
+        kp = r.get("keypoint_error_rel")
+        return (f"  {name:8s} {r['d_iso_median']:10.3f} {r['d_iso_mean']:10.3f} {r['d_conf_median']:10.3f} "
+                f"{100 * r['flipped_fraction']:8.3f}% {'-' if kp is None else f'{kp:.2e}':>10s} {r['coverage']:8.3f}")
+    return "\n".join([f"mapped {d['output']} in {d['seconds']:.1f} s ({d['iterations']} iterations)",
+                      f"  {'':8s} {'Diso med':>10s} {'Diso mean':>10s} {'Dconf med':>10s} {'flipped':>9s} "
+                      f"{'kp err':>10s} {'coverage':>8s}", row("ours", d), row("proxy", d["proxy"])])
+
+
+def cmd_transfer(args: argparse.Namespace) -> int:
+    from ..io.keypoints import read_keypoints
+    from ..maps.pair import SurfacePair
+
+    pair = SurfacePair.load(args.map)
+    pts = pair.transfer(read_keypoints(args.points))
+    doc = {"points": pts}
+    if args.json:
+        _print_json(doc)
+    else:
+        for p in pts:
+            print(" ".join(f"{x:.9g}" for x in p["xyz"]))
+    return 0
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     from ..io.npzfile import read_npz
 
@@ -277,6 +386,46 @@ def build_parser() -> argparse.ArgumentParser:
     sx.add_argument("--resolution", type=int, default=256)
     sx.add_argument("--json", action="store_true")
     sx.set_defaults(func=cmd_export)
+
+    spz = sub.add_parser("parametrize", parents=[common], help="neural UV map h minimising the true distortion",
+                         description="Optimise h: Ω → R² so that f(φ(p)) = h(p) minimises symmetric Dirichlet "
+                                     "(iso) or conformal (conf) distortion with a fold barrier; compare with SLIM.")
+    spz.add_argument("map", help="a fitted map (.npz from neuralatlas fit)")
+    spz.add_argument("-o", "--output", required=True)
+    spz.add_argument("--energy", choices=["iso", "conf"], default="iso")
+    spz.add_argument("--boundary", choices=["free", "circle", "square"], default="free")
+    spz.add_argument("--budget", type=float, default=60.0)
+    spz.add_argument("--steps", type=int)
+    spz.add_argument("--seed", type=int, default=0)
+    spz.add_argument("--json", action="store_true")
+    spz.set_defaults(func=cmd_parametrize)
+
+    sm = sub.add_parser("map", parents=[common], help="keypoint-constrained low-distortion map between two surfaces",
+                        description="Optimise h: Ω → Ω so that f ∘ φ = ψ ∘ h minimises the distortion of f (Eq. 8).")
+    sm.add_argument("src", help="source mesh or fitted map (.npz)")
+    sm.add_argument("tgt", nargs="?", help="target mesh or fitted map (or use --target)")
+    sm.add_argument("-o", "--output", required=True)
+    sm.add_argument("--target", choices=["catenoid", "enneper", "peano"], help="an analytic target surface")
+    sm.add_argument("--keypoints-src")
+    sm.add_argument("--keypoints-tgt")
+    sm.add_argument("--cut-src", help="ordered keypoints to cut a closed source through (default: --keypoints-src)")
+    sm.add_argument("--cut-tgt", help="ordered keypoints to cut a closed target through (default: --keypoints-tgt)")
+    sm.add_argument("--heldout-src", help="keypoints used only to measure the error")
+    sm.add_argument("--heldout-tgt")
+    sm.add_argument("--energy", choices=["iso", "conf"], default="iso")
+    sm.add_argument("--preset", choices=["fast", "paper"], default="fast")
+    sm.add_argument("--budget", type=float, default=120.0, help="seconds for h (default 120)")
+    sm.add_argument("--fit-budget", type=float, default=20.0, help="seconds per surface fit when given meshes")
+    sm.add_argument("--steps", type=int)
+    sm.add_argument("--seed", type=int, default=0)
+    sm.add_argument("--json", action="store_true")
+    sm.set_defaults(func=cmd_map)
+
+    st = sub.add_parser("transfer", parents=[common], help="send source points through a map")
+    st.add_argument("map")
+    st.add_argument("--points", required=True, help="vertex ids, x y z points or .vts of the source")
+    st.add_argument("--json", action="store_true")
+    st.set_defaults(func=cmd_transfer)
 
     sd = sub.add_parser("demo", parents=[common], help="run the main job on the embedded spot mesh")
     sd.add_argument("-o", "--output", default="out/demo", help="output folder (default out/demo)")

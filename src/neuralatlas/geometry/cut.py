@@ -32,7 +32,7 @@ from scipy.sparse.csgraph import dijkstra, minimum_spanning_tree
 from ..errors import TopologyError
 from .topology import boundary_loops, euler_characteristic, topology_report, unique_edges
 
-__all__ = ["CutResult", "edge_visibility_cost", "cut_graph", "cut_to_disk", "seam_edges"]
+__all__ = ["CutResult", "edge_visibility_cost", "cut_graph", "cut_to_disk", "seam_edges", "path_through_vertices"]
 
 logger = logging.getLogger(__name__)
 
@@ -189,6 +189,43 @@ def cut_graph(V: np.ndarray, F: np.ndarray, *, hidden_weight: float = 0.1) -> tu
         cut.extend(zip(pv[:-1], pv[1:]))
     cut = np.sort(np.asarray(cut, dtype=np.int64).reshape(-1, 2), axis=1)
     return np.unique(cut, axis=0), method
+
+
+def path_through_vertices(V: np.ndarray, F: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Edges of a simple path through ``vertices`` (K,) in order: shortest edge paths between
+    consecutive ones, each avoiding the vertices already used. Returns (#C, 2) sorted pairs.
+
+    Cutting a closed genus-0 surface along it puts the K vertices on the
+    disk boundary in order (the inner ones twice, once per side of the cut).
+    """
+    F = np.asarray(F, dtype=np.int64)
+    vertices = [int(v) for v in vertices]
+    if len(vertices) < 2:
+        raise TopologyError("a cut through keypoints needs at least 2 keypoints")
+    if len(set(vertices)) != len(vertices):
+        raise TopologyError("the cut keypoints must be distinct vertices")
+    E, _, _ = unique_edges(F)
+    w = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    nv = V.shape[0]
+    used = np.zeros(nv, dtype=bool)
+    cut = []
+    for a, b in zip(vertices[:-1], vertices[1:]):
+        blocked = used.copy()
+        blocked[[a, b]] = False
+        for v in vertices:  # later keypoints are not to be crossed either
+            if v not in (a, b):
+                blocked[v] = True
+        keep = ~(blocked[E[:, 0]] | blocked[E[:, 1]])
+        Ek, wk = E[keep], w[keep]
+        G = sp.coo_matrix((np.r_[wk, wk], (np.r_[Ek[:, 0], Ek[:, 1]], np.r_[Ek[:, 1], Ek[:, 0]])),
+                          shape=(nv, nv)).tocsr()
+        dist, pred = dijkstra(G, indices=a, return_predecessors=True)
+        if not np.isfinite(dist[b]):
+            raise TopologyError(f"no path from keypoint vertex {a} to {b} that avoids the earlier cut")
+        path = _path_to_root(np.asarray(pred, dtype=np.int64), b)[::-1]
+        used[path] = True
+        cut.extend(zip(path[:-1], path[1:]))
+    return np.unique(np.sort(np.asarray(cut, dtype=np.int64), axis=1), axis=0)
 
 
 def cut_to_disk(V: np.ndarray, F: np.ndarray, *, cut_edges: np.ndarray | None = None,

@@ -34,6 +34,7 @@ __all__ = [
     "UVResult",
     "boundary_to_circle",
     "boundary_to_square",
+    "boundary_to_circle_with_landmarks",
     "harmonic_uv",
     "tutte_uv",
     "slim_refine",
@@ -218,8 +219,30 @@ def slim_refine(V: np.ndarray, F: np.ndarray, UV: np.ndarray, *, b: np.ndarray |
     return best, done
 
 
+def boundary_to_circle_with_landmarks(V: np.ndarray, bnd: np.ndarray, landmarks: np.ndarray,
+                                      angles: np.ndarray) -> np.ndarray:
+    """Boundary loop onto the unit circle with landmark vertices at given angles.
+
+    ``landmarks``: (L,) increasing positions in ``bnd``; ``angles``: (L,)
+    increasing in [0, 2π). Between landmarks, arc-length parameterisation.
+    Returns (#B, 2).
+    """
+    n = bnd.shape[0]
+    seg = np.linalg.norm(V[np.roll(bnd, -1)] - V[bnd], axis=1)
+    theta = np.zeros(n)
+    L = len(landmarks)
+    for k in range(L):
+        a, b = int(landmarks[k]), int(landmarks[(k + 1) % L])
+        ta, tb = float(angles[k]), float(angles[(k + 1) % L]) + (2 * math.pi if k + 1 == L else 0.0)
+        idx = (np.arange(a, b if b > a else b + n)) % n
+        lengths = np.concatenate([[0.0], np.cumsum(seg[idx])])
+        wgt = lengths[:-1] / lengths[-1]
+        theta[idx] = ta + wgt * (tb - ta)
+    return np.stack([np.cos(theta), np.sin(theta)], axis=1)
+
+
 def parameterize_disk(V: np.ndarray, F: np.ndarray, *, boundary: str = "circle",
-                      slim_iterations: int = 20) -> UVResult:
+                      slim_iterations: int = 20, boundary_uv: np.ndarray | None = None) -> UVResult:
     """Bijective parameterisation of a disk-topology mesh onto Ω.
 
     Parameters
@@ -227,6 +250,8 @@ def parameterize_disk(V: np.ndarray, F: np.ndarray, *, boundary: str = "circle",
     V : (#V, 3) float64, F : (#F, 3) int64 with exactly one boundary loop
     boundary : "circle" | "square" | "free"
     slim_iterations : SLIM iterations after the initialisation (0 = none)
+    boundary_uv : (#B, 2), optional fixed positions of the boundary loop
+        (``boundary_loops(F)[0]`` order), e.g. from :func:`boundary_to_circle_with_landmarks`
 
     Raises
     ------
@@ -240,7 +265,10 @@ def parameterize_disk(V: np.ndarray, F: np.ndarray, *, boundary: str = "circle",
         raise ParameterizationError(f"expected one boundary loop, found {len(loops)}")
     bnd = loops[0]
     log: list[str] = []
-    bnd_uv = boundary_to_square(V, bnd, F=F) if boundary == "square" else boundary_to_circle(V, bnd)
+    if boundary_uv is not None:
+        bnd_uv = np.asarray(boundary_uv, dtype=np.float64)
+    else:
+        bnd_uv = boundary_to_square(V, bnd, F=F) if boundary == "square" else boundary_to_circle(V, bnd)
     UV = harmonic_uv(V, F, bnd, bnd_uv)
     init = "harmonic (cotangent)"
     if not np.isfinite(UV).all() or flipped_triangles(F, UV).size:

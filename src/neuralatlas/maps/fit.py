@@ -88,7 +88,7 @@ def _fast() -> FitConfig:
     # then Adam with a small step refines the whole of Eq. 1 (normals included).
     # Adam moves every weight by ~lr per step, so lr must sit below the target accuracy.
     net = GridConfig(resolutions=[], channels=0, hidden=8, layers=0, direct_resolution=-1)
-    return FitConfig(name="fast", network=asdict(net), lr=1e-6, lr_grid=0.0, lr_direct=3e-6, normal_weight=0.005,
+    return FitConfig(name="fast", network=asdict(net), lr=1e-6, lr_grid=0.0, lr_direct=1e-6, normal_weight=0.002,
                      batch_size=8192, boundary_fraction=0.05, budget_s=60.0)
 
 

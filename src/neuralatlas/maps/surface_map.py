@@ -100,6 +100,11 @@ class NeuralSurfaceMap(nn.Module):
     # -------------------------------------------------------------- I/O
     def save(self, path: str | Path) -> Path:
         """One self-describing ``.npz`` (atomic write)."""
+        arrays, desc, meta = self.to_arrays()
+        return write_npz(path, kind=KIND, version=VERSION, arrays=arrays, descriptions=desc, meta=meta)
+
+    def to_arrays(self) -> tuple[dict, dict, dict]:
+        """``(arrays, descriptions, meta)`` as stored in a file (also embedded in pair files)."""
         arrays: dict = {}
         desc: dict = {}
         for name, t in self.net.state_dict().items():
@@ -113,12 +118,19 @@ class NeuralSurfaceMap(nn.Module):
                 arrays[f"surface/{k}"] = v
                 desc[f"surface/{k}"] = "prepared surface: " + sd[k]
             meta["surface"] = sm
-        return write_npz(path, kind=KIND, version=VERSION, arrays=arrays, descriptions=desc, meta=meta)
+        return arrays, desc, meta
 
     @classmethod
     def load(cls, path: str | Path, *, device: str | torch.device | None = None) -> "NeuralSurfaceMap":
         """Read a map file. Raises :class:`~neuralatlas.errors.FormatError` for anything else."""
         arrays, meta = read_npz(path, kind=KIND, max_version=VERSION)
+        return cls.from_arrays(arrays, meta, source=str(path), device=device)
+
+    @classmethod
+    def from_arrays(cls, arrays: dict, meta: dict, *, source: str = "<arrays>",
+                    device: str | torch.device | None = None) -> "NeuralSurfaceMap":
+        """Inverse of :meth:`to_arrays`, validating the content."""
+        path = source
         try:
             net = build_network(meta["network"])
         except (KeyError, TypeError, ValueError) as exc:

@@ -62,10 +62,10 @@ def render_error_map(phi, path: str | Path, *, resolution: int = 192, size: tupl
         pl.close()
     fig = Figure(figsize=(w / 100, h / 100), dpi=100)
     FigureCanvasAgg(fig)
-    ax = fig.add_axes([0, 0.15, 1, 0.78])
+    ax = fig.add_axes([0, 0.2, 1, 0.73])
     ax.imshow(img)
     ax.axis("off")
-    cax = fig.add_axes([0.2, 0.08, 0.6, 0.035])
+    cax = fig.add_axes([0.2, 0.13, 0.6, 0.035])
     fig.colorbar(cm.ScalarMappable(norm=norm, cmap="inferno"), cax=cax, orientation="horizontal",
                  label="|φ(p) − f(p)| / bounding-box diagonal")
     m = phi.meta.get("metrics", {})

@@ -1,0 +1,199 @@
+"""A saved surface-to-surface map: the two surface maps, h, keypoints and metrics; transfer of points.
+
+``kind = "surface_map_pair"``: arrays ``src/…`` and ``tgt/…`` (the two
+neural surface maps with their prepared surfaces, as in their own files),
+``h/…`` (weights of h), ``P``, ``Q`` (keypoint pre-images in Ω), ``R``;
+metadata: configuration, metrics (ours and the proxy), history, provenance.
+An analytic target is stored by name.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import torch
+
+from ..errors import FormatError, NeuralAtlasError
+from ..io.keypoints import Keypoints, keypoints_to_uv, read_keypoints
+from ..io.npzfile import read_npz, write_npz
+from .analytic import AnalyticSurface, analytic_target
+from .planar import PlanarMapConfig, ResidualPlanarMap
+from .surface_map import NeuralSurfaceMap
+from .surface_to_surface import CompositeMap, PairConfig, evaluate_pair, fit_rotation, optimize_pair
+
+__all__ = ["SurfacePair", "landmark_constraints", "map_surfaces", "KIND"]
+
+KIND = "surface_map_pair"
+
+
+def landmark_constraints(surface) -> tuple[np.ndarray, list]:
+    """Boundary landmarks of a surface cut through keypoints: their uv (L, 2) and cleaned-vertex ids."""
+    lm = (surface.meta.get("cut") or {}).get("landmarks")
+    if not lm:
+        return np.zeros((0, 2)), []
+    return surface.UV[np.asarray(lm["boundary_vertices"], dtype=np.int64)], list(lm["cleaned_vertices"])
+
+
+def _interior_keypoints(kp: Keypoints, surface, cut_clean: list) -> tuple[np.ndarray, np.ndarray]:
+    """uv (K, 2) of the keypoints that are not cut landmarks, and the mask of those kept (over kp)."""
+    uv = keypoints_to_uv(kp, surface)
+    if kp.indices is not None and cut_clean:
+        keep = ~np.isin(surface.vmap[kp.indices], np.asarray(cut_clean))
+    else:
+        keep = np.ones(len(kp), dtype=bool)
+    return uv, keep
+
+
+class SurfacePair:
+    """f: S → T with f ∘ φ = ψ ∘ H; see :mod:`neuralatlas.maps.surface_to_surface`."""
+
+    def __init__(self, src: NeuralSurfaceMap, tgt, H: CompositeMap, P: np.ndarray, Q: np.ndarray, meta: dict):
+        self.src, self.tgt, self.H, self.P, self.Q, self.meta = src, tgt, H, P, Q, meta
+
+    # ---------------------------------------------------------------- transfer
+    @torch.no_grad()
+    def transfer_uv(self, uv: np.ndarray) -> np.ndarray:
+        """H on domain points (N, 2) → (N, 2)."""
+        return self.H(torch.as_tensor(uv, dtype=torch.float32)).double().numpy()
+
+    def transfer(self, kp: Keypoints) -> list[dict]:
+        """Send source keypoints (input vertex ids or points in the source's original coordinates) to T.
+
+        Returns one dict per point: ``xyz`` in the target's original coordinates and, for a
+        mesh target, ``face`` (input-file face of the target) with ``vertices`` (its input
+        vertex ids) and ``barycentric`` coordinates w.r.t. those vertices.
+        """
+        uv = keypoints_to_uv(kp, self.src.surface)
+        q = self.transfer_uv(uv)
+        r = np.linalg.norm(q, axis=1)
+        q = np.where((r > 1)[:, None], q / np.maximum(r, 1e-12)[:, None] * (1 - 1e-9), q)
+        if isinstance(self.tgt, AnalyticSurface):
+            x = self.tgt(torch.as_tensor(q, dtype=torch.float32)).double().numpy()
+            return [{"xyz": p.tolist()} for p in x]
+        ts = self.tgt.surface
+        from ..geometry.sampling import locate_uv, uv_of_points
+
+        faces, bary = locate_uv(ts.F, ts.UV, q)
+        miss = faces < 0
+        if miss.any():  # in the sliver between the boundary polygon and the circle: snap to the closest face
+            Vuv = np.c_[ts.UV, np.zeros(len(ts.UV))]
+            _, f2, _ = uv_of_points(Vuv, ts.F, ts.UV, np.c_[q[miss], np.zeros(miss.sum())])
+            faces[miss] = f2
+            tri = ts.UV[ts.F[f2]]
+            bary[miss] = _bary2d(tri, q[miss])
+        pts = np.einsum("nk,nkd->nd", bary, ts.V[ts.F[faces]])
+        xyz = ts.to_input_coordinates(pts)
+        clean_to_input = np.full(int(ts.J.max()) + 1, -1, dtype=np.int64)
+        ok = ts.vmap >= 0
+        clean_to_input[ts.vmap[ok][::-1]] = np.where(ok)[0][::-1]
+        out = []
+        for k in range(len(q)):
+            f = int(faces[k])
+            out.append({"xyz": xyz[k].tolist(), "face": int(ts.fmap[f]),
+                        "vertices": clean_to_input[ts.J[ts.F[f]]].tolist(), "barycentric": bary[k].tolist()})
+        return out
+
+    # ---------------------------------------------------------------- I/O
+    def save(self, path: str | Path) -> Path:
+        arrays, desc = {}, {}
+        sa, sd, sm = self.src.to_arrays()
+        for k, v in sa.items():
+            arrays[f"src/{k}"], desc[f"src/{k}"] = v, "source map: " + sd[k]
+        meta = dict(self.meta)
+        meta["src"] = sm
+        if isinstance(self.tgt, AnalyticSurface):
+            meta["tgt"] = {"analytic": self.tgt.name}
+        else:
+            ta, td, tm = self.tgt.to_arrays()
+            for k, v in ta.items():
+                arrays[f"tgt/{k}"], desc[f"tgt/{k}"] = v, "target map: " + td[k]
+            meta["tgt"] = tm
+        for k, v in self.H.h.state_dict().items():
+            arrays[f"h/{k}"], desc[f"h/{k}"] = v.detach().cpu().numpy(), "weight of h"
+        arrays["R"], desc["R"] = np.asarray(self.H.R.cpu().numpy(), dtype=np.float64), "2x2 rotation applied to h's input"
+        arrays["P"], desc["P"] = self.P, "K by 2: source keypoint pre-images in the domain"
+        arrays["Q"], desc["Q"] = self.Q, "K by 2: target keypoint pre-images in the domain"
+        return write_npz(path, kind=KIND, version=1, arrays=arrays, descriptions=desc, meta=meta)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "SurfacePair":
+        arrays, meta = read_npz(path, kind=KIND, max_version=1)
+
+        def sub(prefix):
+            return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+
+        try:
+            src = NeuralSurfaceMap.from_arrays(sub("src/"), meta["src"], source=str(path), device="cpu")
+            tgt = (analytic_target(meta["tgt"]["analytic"]) if "analytic" in meta["tgt"] else
+                   NeuralSurfaceMap.from_arrays(sub("tgt/"), meta["tgt"], source=str(path), device="cpu"))
+            h = ResidualPlanarMap(PlanarMapConfig(**meta["config"]["network"]))
+            h.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in sub("h/").items()})
+        except (KeyError, TypeError, RuntimeError) as exc:
+            raise FormatError(f"{path}: corrupted surface map pair ({exc.__class__.__name__})") from None
+        m = {k: v for k, v in meta.items() if k not in ("format", "kind", "version", "arrays", "src", "tgt")}
+        return cls(src, tgt, CompositeMap(h, arrays["R"]), arrays["P"], arrays["Q"], m)
+
+
+def _bary2d(tri: np.ndarray, q: np.ndarray) -> np.ndarray:
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    v0, v1, v2 = b - a, c - a, q - a
+    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    l1 = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
+    l2 = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
+    B = np.clip(np.stack([1 - l1 - l2, l1, l2], 1), 0, 1)
+    return B / B.sum(1, keepdims=True)
+
+
+def map_surfaces(src: NeuralSurfaceMap, tgt, kp_src: Optional[Keypoints], kp_tgt: Optional[Keypoints],
+                 config: Optional[PairConfig] = None, *, seed: int = 0,
+                 heldout: Optional[tuple[Keypoints, Keypoints]] = None) -> SurfacePair:
+    """Optimise a keypoint-constrained map between two fitted surfaces (or onto an analytic target).
+
+    Constraints: the boundary landmarks of surfaces cut through keypoints (same angles
+    on both) and every other keypoint (interior). Returns a :class:`SurfacePair` whose
+    ``meta["metrics"]`` holds ours, ``proxy`` (H = R) and, with ``heldout``, held-out errors.
+    """
+    cfg = config or PairConfig()
+    Ls, cut_s = landmark_constraints(src.surface)
+    if isinstance(tgt, AnalyticSurface):
+        Lt, cut_t = np.zeros((0, 2)), []
+        if kp_src is not None or kp_tgt is not None:
+            raise NeuralAtlasError("keypoints are not supported for analytic targets")
+        Ls = np.zeros((0, 2))
+    else:
+        Lt, cut_t = landmark_constraints(tgt.surface)
+    if Ls.shape != Lt.shape:
+        raise NeuralAtlasError(f"the two surfaces were cut through different numbers of keypoints "
+                               f"({len(cut_s)} and {len(cut_t)})")
+    Ps, Qs = [Ls], [Lt]
+    Pk = Qk_xyz = None
+    if kp_src is not None:
+        if kp_tgt is None or len(kp_src) != len(kp_tgt):
+            raise NeuralAtlasError(f"keypoint counts differ: {len(kp_src)} on the source, "
+                                   f"{0 if kp_tgt is None else len(kp_tgt)} on the target")
+        us, keep_s = _interior_keypoints(kp_src, src.surface, cut_s)
+        ut, keep_t = _interior_keypoints(kp_tgt, tgt.surface, cut_t)
+        keep = keep_s & keep_t
+        Ps.append(us[keep])
+        Qs.append(ut[keep])
+        Pk, Qk_xyz = us, tgt.surface.evaluate_uv(ut).points
+    P, Q = np.concatenate(Ps), np.concatenate(Qs)
+    H, info = optimize_pair(src, tgt, P, Q, cfg, seed=seed)
+    ho = None
+    if heldout is not None:
+        hs, ht = heldout
+        if len(hs) != len(ht):
+            raise NeuralAtlasError(f"held-out keypoint counts differ: {len(hs)} and {len(ht)}")
+        ho = (keypoints_to_uv(hs, src.surface), tgt.surface.evaluate_uv(keypoints_to_uv(ht, tgt.surface)).points)
+    t0 = time.perf_counter()
+    ours = evaluate_pair(H, src, tgt, Pk, Qk_xyz, heldout=ho)
+    proxy_H = CompositeMap(ResidualPlanarMap(PlanarMapConfig(**cfg.network)), np.asarray(info["rotation"]))
+    proxy = evaluate_pair(proxy_H, src, tgt, Pk, Qk_xyz, heldout=ho)
+    metrics = {**ours, "seconds": info["seconds"], "iterations": info["iterations"], "proxy": proxy,
+               "eval_seconds": round(time.perf_counter() - t0, 3)}
+    meta = {"config": asdict(cfg), "seed": seed, "metrics": metrics, "history": info["history"],
+            "rotation": info["rotation"], "keypoints": {"constraints": int(P.shape[0]), "landmarks": int(Ls.shape[0])}}
+    return SurfacePair(src, tgt, H, P, Q, meta)

@@ -1,0 +1,218 @@
+"""Neural parameterisation: a map h: Ω → R² with f(φ(p)) = h(p) of least distortion.
+
+φ stays fixed (the geometry never changes); only h is optimised. The
+Jacobian of the surface-to-plane map f is J_f = J_h J_φ⁺ (Eq. 4 with ψ the
+identity of the plane), whose 2×2 metric in an orthonormal tangent frame is
+:func:`~neuralatlas.diffgeo.relative_metric` ``(J_h, J_φ)``. The objective is
+
+    E(h) = E_{x∈S} D(f)(x) + λ_inv E G(h) [+ λ_B E_{p∈∂Ω} σ(h(p))]
+
+with D the symmetric Dirichlet (Eq. 2, ``energy="iso"``) or conformal
+(Eq. 3, ``"conf"``) energy, G the fold barrier (Eq. 6) and, for a fixed
+boundary shape, σ the squared signed distance to the circle or square.
+Expectations over S use samples uniform by *surface* area, so the energy
+is the surface integral the classical literature reports.
+
+Writing a new objective takes a few lines: see :func:`distortion_terms`.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import torch
+
+from ..diffgeo import conformal_energy, fold_barrier, relative_metric, symmetric_dirichlet
+from ..errors import NeuralAtlasError
+from ..geometry.distortion import conformal_distortion, flipped_triangles, symmetric_dirichlet as pl_sym_dirichlet
+from ..geometry.clean import triangle_areas
+from ..geometry.parameterize import SQUARE_HALF_SIDE, slim_refine
+from ..io.npzfile import read_npz, write_npz
+from .planar import PlanarMapConfig, ResidualPlanarMap
+from .surface_map import NeuralSurfaceMap
+
+__all__ = ["ParametrizeConfig", "parametrize", "NeuralParameterization", "distortion_terms", "mesh_uv_metrics",
+           "slim_free_boundary"]
+
+logger = logging.getLogger(__name__)
+
+ENERGIES = ("iso", "conf")
+BOUNDARIES = ("free", "circle", "square")
+
+
+@dataclass
+class ParametrizeConfig:
+    """Options of :func:`parametrize`."""
+
+    energy: str = "iso"
+    boundary: str = "free"
+    steps: Optional[int] = None
+    budget_s: float = 60.0
+    batch_size: int = 4096
+    lr: float = 1e-3
+    lr_final_ratio: float = 0.05
+    fold_weight: float = 1e2          # λ_inv of Eq. 6
+    boundary_weight: float = 1e3      # λ_B for circle/square boundaries
+    eps: float = 0.01                 # ε of Eq. 2
+    network: dict = None              # PlanarMapConfig fields
+
+    def __post_init__(self):
+        if self.energy not in ENERGIES:
+            raise NeuralAtlasError(f"unknown energy {self.energy!r}; choose one of {', '.join(ENERGIES)}")
+        if self.boundary not in BOUNDARIES:
+            raise NeuralAtlasError(f"unknown boundary {self.boundary!r}; choose one of {', '.join(BOUNDARIES)}")
+        if self.network is None:
+            self.network = asdict(PlanarMapConfig())
+
+
+def distortion_terms(h, phi, p: torch.Tensor, *, energy: str = "iso", eps: float = 0.01):
+    """Per-sample distortion of f (f∘φ = h) and the fold barrier at domain points p (N, 2).
+
+    Returns ``(D (N,), G (N,), h(p) (N, 2))``. A new objective is a few lines::
+
+        hp, Jh = h.forward_with_jacobian(p)
+        Jphi = phi.jacobian(p).detach()
+        M = relative_metric(Jh, Jphi)          # metric of f in S's tangent frame
+        loss = my_energy(M).mean()
+    """
+    hp, Jh = h.forward_with_jacobian(p)
+    with torch.no_grad():
+        Jphi = phi.jacobian(p)
+    M = relative_metric(Jh, Jphi)
+    D = symmetric_dirichlet(M, eps=eps) if energy == "iso" else conformal_energy(M)
+    return D, fold_barrier(Jh), hp
+
+
+def _boundary_sdf2(hp: torch.Tensor, shape: str) -> torch.Tensor:
+    if shape == "circle":
+        return (hp.norm(dim=1) - 1.0) ** 2
+    s = SQUARE_HALF_SIDE
+    q = hp.abs() - s
+    outside = q.clamp_min(0).norm(dim=1)
+    inside = q.max(dim=1).values.clamp_max(0)
+    return (outside + inside) ** 2
+
+
+def mesh_uv_metrics(V: np.ndarray, F: np.ndarray, UV: np.ndarray) -> dict:
+    """Distortion of the PL map of a mesh to the plane: area-weighted over the surface.
+
+    ``d_iso``: |J|²_F + |J⁻¹|²_F per triangle (4 at an isometry);
+    ``d_conf``: σ_max/σ_min per triangle (1 when conformal);
+    ``flipped_triangles``: det ≤ 0.
+    """
+    A = triangle_areas(V, F)
+    sd = pl_sym_dirichlet(V, F, UV)
+    cd = 0.5 * conformal_distortion(V, F, UV)
+    qc = cd + np.sqrt(np.maximum(cd * cd - 1.0, 0.0))  # σ₁/σ₂ from (σ₁/σ₂ + σ₂/σ₁)/2
+    ok = np.isfinite(sd)
+    return {"d_iso_median": float(np.median(sd)),
+            "d_iso_mean": float(np.sum(sd[ok] * A[ok]) / np.sum(A[ok])) if ok.any() else float("inf"),
+            "d_conf_median": float(np.median(qc)),
+            "flipped_triangles": int(flipped_triangles(F, UV).size)}
+
+
+def slim_free_boundary(V: np.ndarray, F: np.ndarray, UV0: np.ndarray, *, iterations: int = 100) -> np.ndarray:
+    """libigl SLIM symmetric Dirichlet with a free boundary, from a bijective start (#V, 2)."""
+    UV, _ = slim_refine(V, F, UV0, b=None, bc=None, iterations=iterations)
+    return UV
+
+
+class NeuralParameterization:
+    """Result of :func:`parametrize`: h, the new UVs of the mesh and the metrics.
+
+    ``UV``: (#V, 2) the new parameterisation of the prepared (cut) mesh, uv = h(uv_prepared).
+    """
+
+    KIND = "neural_parameterization"
+
+    def __init__(self, h: ResidualPlanarMap, UV: np.ndarray, meta: dict):
+        self.h, self.UV, self.meta = h, UV, meta
+
+    def save(self, path: str | Path) -> Path:
+        arrays = {f"param/{k}": v.detach().cpu().numpy() for k, v in self.h.state_dict().items()}
+        desc = {k: "weight of h" for k in arrays}
+        arrays["UV"], desc["UV"] = self.UV, "#V by 2: new uv of each prepared (cut) mesh vertex, h(uv_prepared)"
+        return write_npz(path, kind=self.KIND, version=1, arrays=arrays, descriptions=desc, meta=self.meta)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "NeuralParameterization":
+        arrays, meta = read_npz(path, kind=cls.KIND, max_version=1)
+        h = ResidualPlanarMap(PlanarMapConfig(**meta["config"]["network"]))
+        h.load_state_dict({k[6:]: torch.from_numpy(np.array(v)) for k, v in arrays.items() if k.startswith("param/")})
+        return cls(h, arrays["UV"], meta)
+
+
+def parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = None, *, seed: int = 0,
+                slim_iterations: int = 100, progress: bool = False) -> NeuralParameterization:
+    """Optimise h so that f(φ(p)) = h(p) has least distortion; evaluate on the mesh against SLIM.
+
+    Returns a :class:`NeuralParameterization` whose ``meta["metrics"]`` has
+    ``d_iso_median``, ``d_iso_mean``, ``d_conf_median``, ``flipped_triangles``
+    for ours and the same under ``slim_free`` (libigl SLIM, free boundary) and
+    ``input`` (the prepared, fixed-boundary SLIM map).
+    """
+    cfg = config or ParametrizeConfig()
+    surf = phi.surface
+    if surf is None:
+        raise NeuralAtlasError("the map has no embedded surface")
+    torch.manual_seed(seed)
+    p0 = next(phi.parameters())
+    dev, dt = p0.device, p0.dtype
+    h = ResidualPlanarMap(PlanarMapConfig(**cfg.network)).to(dev, dt)
+    for q in phi.parameters():
+        q.requires_grad_(False)
+    opt = torch.optim.Adam(h.parameters(), lr=cfg.lr)
+    rng = np.random.default_rng(seed)
+    bnd_uv = torch.as_tensor(surf.UV[surf.boundary], dtype=dt, device=dev)
+    t0 = time.perf_counter()
+    history = []
+    total = cfg.steps
+    step = 0
+    while True:
+        if total is not None and step >= total:
+            break
+        if cfg.steps is None and time.perf_counter() - t0 > cfg.budget_s:
+            break
+        if total is None and step == 10:
+            per = (time.perf_counter() - t0) / 10
+            total = int(cfg.budget_s / max(per, 1e-6))
+        frac = step / total if total else 0.0
+        for g in opt.param_groups:
+            g["lr"] = cfg.lr * (cfg.lr_final_ratio + (1 - cfg.lr_final_ratio) * 0.5 * (1 + math.cos(math.pi * min(frac, 1))))
+        s = surf.sample_surface(cfg.batch_size, seed=int(rng.integers(2**31)))
+        p = torch.as_tensor(s.uv, dtype=dt, device=dev)
+        D, G, _ = distortion_terms(h, phi, p, energy=cfg.energy, eps=cfg.eps)
+        loss = D.mean() + cfg.fold_weight * G.mean()
+        if cfg.boundary != "free":
+            t = torch.rand(256, 1, dtype=dt, device=dev)
+            k = torch.randint(0, bnd_uv.shape[0], (256,), device=dev)
+            pb = (1 - t) * bnd_uv[k] + t * bnd_uv[(k + 1) % bnd_uv.shape[0]]
+            loss = loss + cfg.boundary_weight * _boundary_sdf2(h(pb), cfg.boundary).mean()
+        if not torch.isfinite(loss):
+            raise NeuralAtlasError(f"parameterisation diverged at step {step}; try a lower learning rate")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        if step % 25 == 0 or step == 1:
+            history.append({"step": step, "seconds": round(time.perf_counter() - t0, 3), "loss": float(loss.detach()),
+                            "distortion": float(D.mean().detach())})
+    seconds = time.perf_counter() - t0
+    with torch.no_grad():
+        UV = h(torch.as_tensor(surf.UV, dtype=dt, device=dev)).double().cpu().numpy()
+    ours = mesh_uv_metrics(surf.V, surf.F, UV)
+    t1 = time.perf_counter()
+    slim = slim_free_boundary(surf.V, surf.F, surf.UV, iterations=slim_iterations)
+    slim_s = time.perf_counter() - t1
+    metrics = {**ours, "seconds": round(seconds, 3), "iterations": step,
+               "slim_free": {**mesh_uv_metrics(surf.V, surf.F, slim), "seconds": round(slim_s, 3),
+                             "iterations": slim_iterations},
+               "input": mesh_uv_metrics(surf.V, surf.F, surf.UV)}
+    meta = {"config": asdict(cfg), "seed": seed, "metrics": metrics, "history": history,
+            "map_provenance": phi.meta.get("provenance", {})}
+    return NeuralParameterization(h, UV, meta)

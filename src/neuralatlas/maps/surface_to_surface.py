@@ -1,0 +1,252 @@
+"""Surface-to-surface maps through the common domain (Neural Surface Maps, Sec. 3.5, Eq. 4-8).
+
+Two fixed surface maps φ (source S) and ψ (target T) over Ω, and a small
+neural map h: Ω → Ω define f: S → T by f ∘ φ = ψ ∘ H with H(p) = h(R p),
+R a rotation fitted to the keypoints. Only h is optimised:
+
+    min_h  D(f) + C(h) + B(h) + G(h)                                   (Eq. 8)
+
+* D: symmetric Dirichlet (``iso``) or conformal (``conf``) energy of f on
+  the metric :func:`~neuralatlas.diffgeo.relative_metric` (J_ψ(H(p)) J_H, J_φ(p)),
+  averaged over samples uniform by *source surface* area; samples whose
+  image leaves Ω are masked from D and pushed back with λ_B (|H(p)| − 1)²₊;
+* C = λ_C Σᵢ |H(Pᵢ) − Qᵢ|² (Eq. 7), keypoint pre-images P in Ω_S and Q in Ω_T;
+* B = λ_B E_{p∈∂Ω} σ(H(p)), σ the squared signed distance to the unit circle
+  (Eq. 5): the boundary slides, the landmark keypoints on it stay put;
+* G = λ_inv E max(−sign(det J_H) exp(−det J_H), 0) (Eq. 6).
+
+:func:`evaluate_pair` measures the figures of the paper and of the
+literature on the same samples for the optimised map and for the *proxy*
+map (H = R, no optimisation).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import torch
+
+from ..diffgeo import fold_barrier, relative_metric, singular_values, symmetric_dirichlet, conformal_energy
+from ..errors import NeuralAtlasError
+from .planar import PlanarMapConfig, ResidualPlanarMap
+
+__all__ = ["PairConfig", "PAIR_PRESETS", "pair_preset", "fit_rotation", "optimize_pair", "evaluate_pair",
+           "CompositeMap"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class PairConfig:
+    """Options of :func:`optimize_pair` (weights as in Eq. 5-8)."""
+
+    name: str = "fast"
+    energy: str = "iso"
+    budget_s: float = 120.0
+    steps: Optional[int] = None
+    batch_size: int = 2048
+    boundary_samples: int = 256
+    lr: float = 1e-3
+    lr_final_ratio: float = 0.05
+    keypoint_weight: float = 1e3     # λ_C
+    boundary_weight: float = 1e4     # λ_B
+    fold_weight: float = 1e2         # λ_inv
+    eps: float = 0.01
+    network: dict = field(default_factory=lambda: asdict(PlanarMapConfig()))
+
+    def __post_init__(self):
+        if self.energy not in ("iso", "conf"):
+            raise NeuralAtlasError(f"unknown energy {self.energy!r}; choose iso or conf")
+
+
+PAIR_PRESETS = {
+    "fast": lambda: PairConfig(),
+    "paper": lambda: PairConfig(name="paper", boundary_weight=1e6, keypoint_weight=1e3, fold_weight=1e2, lr=1e-4,
+                                lr_final_ratio=0.0, batch_size=4096),
+}
+
+
+def pair_preset(name: str, **overrides) -> PairConfig:
+    if name not in PAIR_PRESETS:
+        raise NeuralAtlasError(f"unknown preset {name!r}; choose one of {', '.join(PAIR_PRESETS)}")
+    cfg = PAIR_PRESETS[name]()
+    bad = set(overrides) - set(cfg.__dataclass_fields__)
+    if bad:
+        raise NeuralAtlasError(f"unknown map options: {', '.join(sorted(bad))}")
+    return replace(cfg, **overrides)
+
+
+def fit_rotation(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """The 2×2 rotation R minimising Σ |R Pᵢ − Qᵢ|² (2D Procrustes, no reflection)."""
+    a = float(np.sum(P[:, 0] * Q[:, 0] + P[:, 1] * Q[:, 1]))
+    b = float(np.sum(P[:, 0] * Q[:, 1] - P[:, 1] * Q[:, 0]))
+    t = math.atan2(b, a)
+    return np.array([[math.cos(t), -math.sin(t)], [math.sin(t), math.cos(t)]])
+
+
+class CompositeMap(torch.nn.Module):
+    """H(p) = h(R p): Ω → Ω, with ``forward_with_jacobian`` (J_H = J_h(Rp) R)."""
+
+    def __init__(self, h: ResidualPlanarMap, R: np.ndarray):
+        super().__init__()
+        self.h = h
+        self.register_buffer("R", torch.as_tensor(R, dtype=torch.float32))
+
+    def forward(self, p):
+        return self.h(p @ self.R.T.to(p.dtype))
+
+    def forward_with_jacobian(self, p):
+        R = self.R.to(p.dtype)
+        y, J = self.h.forward_with_jacobian(p @ R.T)
+        return y, J @ R
+
+
+def _sample_source(src, n: int, rng: np.random.Generator):
+    s = src.surface.sample_surface(n, seed=int(rng.integers(2**31)))
+    return s.uv
+
+
+def _boundary_points(surface, n: int, rng: np.random.Generator) -> np.ndarray:
+    B = surface.UV[surface.boundary]
+    k = rng.integers(0, B.shape[0], n)
+    t = rng.random((n, 1))
+    return (1 - t) * B[k] + t * B[(k + 1) % B.shape[0]]
+
+
+def _terms(H, src, tgt, p, cfg: PairConfig):
+    q, JH = H.forward_with_jacobian(p)
+    with torch.no_grad():
+        Js = src.jacobian(p)
+    r = q.norm(dim=1)
+    inside = r <= 1.0
+    qc = torch.where(inside[:, None], q, q / r.clamp_min(1e-12)[:, None])  # evaluate ψ inside Ω only
+    _, Jt = tgt.forward_with_jacobian(qc)
+    M = relative_metric(Jt @ JH, Js)
+    D = symmetric_dirichlet(M, eps=cfg.eps) if cfg.energy == "iso" else conformal_energy(M)
+    D = torch.where(inside, D, torch.zeros_like(D))
+    out = (r - 1.0).clamp_min(0.0) ** 2
+    return D, fold_barrier(JH), out, M, JH, inside
+
+
+def optimize_pair(src, tgt, P: np.ndarray, Q: np.ndarray, config: Optional[PairConfig] = None, *,
+                  seed: int = 0, callback=None) -> tuple[CompositeMap, dict]:
+    """Optimise h for the pair (Eq. 8). ``P``, ``Q``: (K, 2) keypoint pre-images in Ω_S and Ω_T.
+
+    ``src`` must carry its prepared surface (samples by area); ``tgt`` is a
+    :class:`NeuralSurfaceMap` or an :class:`~neuralatlas.maps.analytic.AnalyticSurface`.
+    Returns (H, info) with the loss history.
+    """
+    cfg = config or PairConfig()
+    if P.shape != Q.shape or P.ndim != 2 or P.shape[1] != 2:
+        raise NeuralAtlasError(f"keypoint counts differ: {P.shape[0]} on the source, {Q.shape[0]} on the target")
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    R = fit_rotation(P, Q) if P.shape[0] else np.eye(2)
+    H = CompositeMap(ResidualPlanarMap(PlanarMapConfig(**cfg.network)), R)
+    for m in (src, tgt):
+        for q in m.parameters():
+            q.requires_grad_(False)
+    opt = torch.optim.Adam(H.h.parameters(), lr=cfg.lr)
+    Pt = torch.as_tensor(P, dtype=torch.float32)
+    Qt = torch.as_tensor(Q, dtype=torch.float32)
+    t0 = time.perf_counter()
+    total, step, history = cfg.steps, 0, []
+    while True:
+        if total is not None and step >= total:
+            break
+        if cfg.steps is None and time.perf_counter() - t0 > cfg.budget_s:
+            break
+        if total is None and step == 10:
+            total = int(cfg.budget_s / max((time.perf_counter() - t0) / 10, 1e-6))
+        frac = step / total if total else 0.0
+        for g in opt.param_groups:
+            g["lr"] = cfg.lr * (cfg.lr_final_ratio + (1 - cfg.lr_final_ratio) * 0.5 * (1 + math.cos(math.pi * min(frac, 1))))
+        p = torch.as_tensor(_sample_source(src, cfg.batch_size, rng), dtype=torch.float32)
+        D, G, out, _, _, _ = _terms(H, src, tgt, p, cfg)
+        pb = torch.as_tensor(_boundary_points(src.surface, cfg.boundary_samples, rng), dtype=torch.float32)
+        B = ((H(pb).norm(dim=1) - 1.0) ** 2).mean()
+        C = ((H(Pt) - Qt) ** 2).sum(1).sum() if P.shape[0] else torch.zeros(())
+        loss = D.mean() + cfg.fold_weight * G.mean() + cfg.boundary_weight * (B + out.mean()) + cfg.keypoint_weight * C
+        if not torch.isfinite(loss):
+            raise NeuralAtlasError(f"map optimisation diverged at step {step}; try a lower learning rate")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        if step % 25 == 0 or step == 1:
+            history.append({"step": step, "seconds": round(time.perf_counter() - t0, 3), "loss": float(loss.detach()),
+                            "distortion": float(D.mean().detach()), "keypoints": float(C.detach()),
+                            "boundary": float(B.detach())})
+        if callback is not None:
+            callback(step, H)
+    return H, {"iterations": step, "seconds": round(time.perf_counter() - t0, 3), "history": history,
+               "rotation": R.tolist(), "config": asdict(cfg)}
+
+
+@torch.no_grad()
+def evaluate_pair(H, src, tgt, P: np.ndarray, Q_xyz: np.ndarray, *, samples: int = 50_000, seed: int = 7,
+                  heldout: Optional[tuple[np.ndarray, np.ndarray]] = None) -> dict:
+    """Figures of f measured over the source surface (samples uniform by area).
+
+    ``P``: (K, 2) source keypoints in Ω; ``Q_xyz``: (K, 3) target keypoints in the
+    target's normalised coordinates. ``heldout``: optional (P_h, Q_h_xyz) not
+    used as constraints. Distortion with ε = 0 (the true symmetric Dirichlet, 4 at an isometry).
+    """
+    rng = np.random.default_rng(seed)
+    p = torch.as_tensor(_sample_source(src, samples, rng), dtype=torch.float32)
+    q, JH = H.forward_with_jacobian(p)
+    r = q.norm(dim=1)
+    inside = r <= 1.0 + 1e-6
+    qc = torch.where(inside[:, None], q, q / r.clamp_min(1e-12)[:, None])
+    _, Jt = tgt.forward_with_jacobian(qc)
+    Js = src.jacobian(p)
+    M = relative_metric(Jt @ JH, Js)
+    d_iso = symmetric_dirichlet(M, eps=0.0)[inside].double().numpy()
+    s = singular_values(M)[inside].double().numpy()
+    d_conf = s[:, 0] / np.maximum(s[:, 1], 1e-12)
+    det = torch.linalg.det(JH)
+    diag_t = _diag(tgt)
+
+    def kp_err(Pk, Qk):
+        if Pk is None or len(Pk) == 0:
+            return None
+        x = tgt(H(torch.as_tensor(Pk, dtype=torch.float32))).double().numpy()
+        return float(np.linalg.norm(x - Qk, axis=1).mean() / diag_t)
+
+    # coverage of the target disk: cells of a 64×64 grid over Ω hit by H of 100k points uniform on Ω
+    g = 64
+    pd = torch.as_tensor(src.surface.sample_domain(100_000, seed=seed + 1).uv, dtype=torch.float32)
+    qq = H(pd).double().numpy()
+    qq = qq[np.linalg.norm(qq, axis=1) <= 1.0]
+    ij = np.clip(((qq + 1) / 2 * g).astype(int), 0, g - 1)
+    occ = np.zeros((g, g), dtype=bool)
+    occ[ij[:, 1], ij[:, 0]] = True
+    c = (np.arange(g) + 0.5) / g * 2 - 1
+    X, Y = np.meshgrid(c, c)
+    disk = X ** 2 + Y ** 2 <= (1 - 1.0 / g) ** 2
+    pb = torch.as_tensor(_boundary_points(src.surface, 4096, rng), dtype=torch.float32)
+    bnd_err = float((H(pb).norm(dim=1) - 1).abs().mean())
+    out = {"d_iso_median": float(np.median(d_iso)), "d_iso_mean": float(d_iso.mean()),
+           "d_conf_median": float(np.median(d_conf)), "flipped_fraction": float((det < 0).double().mean()),
+           "keypoint_error_rel": kp_err(P, Q_xyz), "coverage": float(occ[disk].mean()),
+           "outside_fraction": float((~inside).double().mean()), "boundary_error": bnd_err}
+    if heldout is not None:
+        out["heldout_keypoint_error_rel"] = kp_err(*heldout)
+    return out
+
+
+def _diag(m) -> float:
+    if getattr(m, "surface", None) is not None:
+        V = m.surface.V
+        return float(np.linalg.norm(V.max(0) - V.min(0)))
+    t = np.linspace(-1, 1, 101)
+    X, Y = np.meshgrid(t, t)
+    pts = np.c_[X.ravel(), Y.ravel()]
+    pts = pts[(pts ** 2).sum(1) <= 1]
+    x = m(torch.as_tensor(pts, dtype=torch.float32)).double().numpy()
+    return float(np.linalg.norm(x.max(0) - x.min(0)))

@@ -1,0 +1,78 @@
+"""Neural parameterisation: h minimises the true distortion of f with f∘φ = h."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import neuralatlas as na
+from meshes import grid_disk, write_obj
+from neuralatlas.errors import NeuralAtlasError
+from neuralatlas.maps import fit_surface_map, preset
+from neuralatlas.maps.parametrize import ParametrizeConfig, mesh_uv_metrics, parametrize
+
+
+@pytest.fixture(scope="module")
+def flat_phi(tmp_path_factory):
+    """A flat square: its prepared map squeezes it onto the circle; the free-boundary optimum is an isometry."""
+    V, F = grid_disk(14)
+    V = V.copy()
+    V[:, 2] = 0.0
+    surf = na.prepare(write_obj(tmp_path_factory.mktemp("flat") / "flat.obj", V, F))
+    return fit_surface_map(surf, preset("fast", steps=5), seed=0)
+
+
+def test_mesh_uv_metrics_closed_forms():
+    V, F = grid_disk(5)
+    V = V.copy()
+    V[:, 2] = 0
+    m = mesh_uv_metrics(V, F, V[:, :2] * np.array([2.0, 1.0]))
+    assert m["d_iso_median"] == pytest.approx(4 + 0.25 + 1 + 1, rel=1e-9)  # σ = (2, 1)
+    assert m["d_conf_median"] == pytest.approx(2.0, rel=1e-9)
+    assert m["flipped_triangles"] == 0
+
+
+def test_free_boundary_iso_recovers_an_isometry(flat_phi):
+    res = parametrize(flat_phi, ParametrizeConfig(steps=300, batch_size=2048), slim_iterations=30)
+    m = res.meta["metrics"]
+    assert m["flipped_triangles"] == 0
+    assert m["d_iso_mean"] < m["input"]["d_iso_mean"]
+    assert m["d_iso_mean"] < 4.15
+    assert m["slim_free"]["d_iso_mean"] < 4.05
+
+
+def test_conformal_energy_lowers_conformal_distortion(flat_phi):
+    res = parametrize(flat_phi, ParametrizeConfig(energy="conf", steps=200, batch_size=2048), slim_iterations=5)
+    m = res.meta["metrics"]
+    assert m["flipped_triangles"] == 0
+    assert m["d_conf_median"] < m["input"]["d_conf_median"]
+
+
+def test_circle_boundary_stays_on_the_circle(flat_phi):
+    res = parametrize(flat_phi, ParametrizeConfig(boundary="circle", steps=150, batch_size=2048), slim_iterations=5)
+    B = res.UV[flat_phi.surface.boundary]
+    assert np.abs(np.linalg.norm(B, axis=1) - 1).max() < 0.03
+
+
+def test_bad_options():
+    with pytest.raises(NeuralAtlasError, match="unknown energy"):
+        ParametrizeConfig(energy="isometric")
+    with pytest.raises(NeuralAtlasError, match="unknown boundary"):
+        ParametrizeConfig(boundary="disk")
+
+
+def test_save_load_and_cli(flat_phi, tmp_path):
+    mp = flat_phi.save(tmp_path / "flat.map.npz")
+    out = tmp_path / "flat.param.npz"
+    r = subprocess.run([sys.executable, "-m", "neuralatlas", "parametrize", str(mp), "-o", str(out), "--steps", "20",
+                        "--json"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    for k in ["d_iso_median", "d_iso_mean", "d_conf_median", "flipped_triangles"]:
+        assert k in doc and k in doc["slim_free"] and k in doc["input"]
+    res = na.load(out)
+    with torch.no_grad():
+        uv = res.h(torch.as_tensor(flat_phi.surface.UV, dtype=torch.float32)).double().numpy()
+    assert np.allclose(uv, res.UV, atol=1e-6)

@@ -1,0 +1,219 @@
+"""Surface-to-surface maps: identity, rigid copies, keypoints, transfer, analytic targets, bad keypoints."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import neuralatlas as na
+from meshes import sphere, write_obj
+from neuralatlas.errors import NeuralAtlasError
+from neuralatlas.io.keypoints import KeypointError, Keypoints, read_keypoints
+from neuralatlas.maps import fit_surface_map, preset
+from neuralatlas.maps.analytic import analytic_target, catenoid, enneper, peano
+from neuralatlas.maps.pair import SurfacePair, map_surfaces
+from neuralatlas.maps.surface_to_surface import CompositeMap, PairConfig, evaluate_pair, fit_rotation
+from neuralatlas.maps.planar import ResidualPlanarMap
+
+CUT = [0, 5, 11]  # icosphere(3) vertices 0, 5, 11 are spread out
+
+
+def _rotation(seed=3):
+    Q, _ = np.linalg.qr(np.random.default_rng(seed).standard_normal((3, 3)))
+    return Q * np.sign(np.linalg.det(Q))
+
+
+@pytest.fixture(scope="module")
+def spheres(tmp_path_factory):
+    d = tmp_path_factory.mktemp("s2s")
+    V, F = sphere(3)
+    V = V * np.array([1.0, 0.8, 0.6])  # an ellipsoid: no symmetry for the map to hide in
+    src_obj = write_obj(d / "src.obj", V, F)
+    tgt_obj = write_obj(d / "tgt.obj", V @ _rotation().T * 2.0 + 1.0, F)  # a rigid (and scaled) copy
+    cut = d / "cut.txt"
+    cut.write_text("\n".join(map(str, CUT)))
+    kp = d / "kp.txt"
+    kp.write_text("\n".join(map(str, CUT + [100, 300, 500])))
+    src = fit_surface_map(na.prepare(src_obj, cut_through=cut), preset("fast", steps=5))
+    tgt = fit_surface_map(na.prepare(tgt_obj, cut_through=cut), preset("fast", steps=5))
+    return dict(dir=d, V=V, F=F, src=src, tgt=tgt, cut=cut, kp=kp, src_obj=src_obj, tgt_obj=tgt_obj)
+
+
+def test_cut_through_puts_keypoints_on_the_boundary_at_equal_angles(spheres):
+    s = spheres["src"].surface
+    lm = s.meta["cut"]["landmarks"]
+    assert lm["cleaned_vertices"] == CUT
+    uv = s.UV[lm["boundary_vertices"]]
+    ang = np.mod(np.arctan2(uv[:, 1], uv[:, 0]), 2 * np.pi)
+    assert np.allclose(ang, 2 * np.pi * np.arange(4) / 4, atol=1e-9)
+    assert np.array_equal(s.J[lm["boundary_vertices"]], np.array(CUT + [CUT[1]]))
+
+
+def test_identity_map_has_isometric_distortion(spheres):
+    src = spheres["src"]
+    P = src.surface.UV[:5]
+    H = CompositeMap(ResidualPlanarMap(), np.eye(2))
+    m = evaluate_pair(H, src, src, P, src.surface.V[:5], samples=20000)
+    assert m["d_iso_median"] == pytest.approx(4.0, abs=1e-3)
+    assert m["d_iso_mean"] == pytest.approx(4.0, abs=1e-2)
+    assert m["flipped_fraction"] == 0.0
+    assert m["keypoint_error_rel"] < 1e-3
+    assert m["coverage"] > 0.97
+    # the identity's boundary error is the chord sag of the boundary polygon inscribed in the circle
+    B = src.surface.UV[src.surface.boundary]
+    t = np.linspace(0, 1, 200)[:, None, None]
+    pts = (1 - t) * B[None] + t * np.roll(B, -1, axis=0)[None]
+    seg = np.linalg.norm(np.roll(B, -1, axis=0) - B, axis=1)
+    sag = (np.abs(1 - np.linalg.norm(pts, axis=2)).mean(0) * seg).sum() / seg.sum()
+    assert m["boundary_error"] == pytest.approx(sag, rel=0.1)
+
+
+def test_coverage_and_boundary_of_a_shrunk_map(spheres):
+    src = spheres["src"]
+
+    class Half(torch.nn.Module):
+        R = torch.eye(2)
+
+        def forward(self, p):
+            return 0.5 * p
+
+        def forward_with_jacobian(self, p):
+            return 0.5 * p, 0.5 * torch.eye(2).expand(p.shape[0], 2, 2)
+
+    m = evaluate_pair(Half(), src, src, None, None, samples=20000)
+    assert m["coverage"] == pytest.approx(0.25, abs=0.03)
+    assert m["boundary_error"] == pytest.approx(0.5, abs=0.01)
+    assert m["flipped_fraction"] == 0.0
+
+
+def test_rigid_copy_is_recovered(spheres):
+    src, tgt = spheres["src"], spheres["tgt"]
+    kp = read_keypoints(spheres["kp"])
+    pair = map_surfaces(src, tgt, kp, kp, PairConfig(steps=200, batch_size=1024), seed=0)
+    m = pair.meta["metrics"]
+    # the target is the source scaled by 2 after normalisation to area π it is the same surface
+    assert m["flipped_fraction"] < 1e-3
+    assert m["d_iso_mean"] < 4.3
+    assert m["keypoint_error_rel"] < 0.01
+    assert m["d_iso_mean"] <= m["proxy"]["d_iso_mean"] + 0.05
+    # transferring every vertex lands on its copy
+    ids = np.arange(0, 642, 7)
+    out = pair.transfer(Keypoints("indices", ids, None, "test"))
+    xyz = np.array([o["xyz"] for o in out])
+    truth = spheres["V"][ids] @ _rotation().T * 2.0 + 1.0
+    diag = np.linalg.norm(truth.max(0) - truth.min(0))
+    assert np.median(np.linalg.norm(xyz - truth, axis=1)) / diag < 0.01
+    # faces, their vertices and the barycentrics reproduce the points on the target input mesh
+    Vt = spheres["V"] @ _rotation().T * 2.0 + 1.0
+    for o in out:
+        assert sorted(o["vertices"]) == sorted(spheres["F"][o["face"]].tolist())
+        rebuilt = np.asarray(o["barycentric"]) @ Vt[o["vertices"]]
+        assert np.allclose(rebuilt, o["xyz"], atol=1e-9 * diag)
+
+
+def test_round_trip_through_the_inverse_map(spheres, tmp_path):
+    src, tgt = spheres["src"], spheres["tgt"]
+    kp = read_keypoints(spheres["kp"])
+    fwd = map_surfaces(src, tgt, kp, kp, PairConfig(steps=150, batch_size=1024), seed=0)
+    bwd = map_surfaces(tgt, src, kp, kp, PairConfig(steps=150, batch_size=1024), seed=0)
+    uv = src.surface.sample_surface(500, seed=1).uv
+    back = bwd.transfer_uv(fwd.transfer_uv(uv))
+    x0 = src.points(uv)
+    x1 = src.points(np.clip(back, -1, 1))
+    diag = np.linalg.norm(src.surface.V.max(0) - src.surface.V.min(0))
+    assert np.median(np.linalg.norm(x1 - x0, axis=1)) / diag < 0.02
+
+
+def test_save_load_and_cli_transfer(spheres, tmp_path):
+    kp = read_keypoints(spheres["kp"])
+    pair = map_surfaces(spheres["src"], spheres["tgt"], kp, kp, PairConfig(steps=3), seed=0)
+    p = pair.save(tmp_path / "pair.npz")
+    again = na.load(p)
+    assert isinstance(again, SurfacePair)
+    uv = np.random.default_rng(0).uniform(-0.5, 0.5, (20, 2))
+    assert np.allclose(again.transfer_uv(uv), pair.transfer_uv(uv))
+    pts = tmp_path / "pts.txt"
+    pts.write_text("0\n17\n")
+    r = subprocess.run([sys.executable, "-m", "neuralatlas", "transfer", str(p), "--points", str(pts), "--json"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert len(doc["points"]) == 2 and set(doc["points"][0]) >= {"xyz", "face", "barycentric"}
+
+
+def test_analytic_targets_evaluate_their_formulas():
+    p = torch.tensor([[0.3, -0.2], [0.0, 0.5]], dtype=torch.float64)
+    u, v = np.pi * 0.3, -0.2
+    assert torch.allclose(catenoid(p)[0], torch.tensor([np.cosh(v) * np.cos(u), np.cosh(v) * np.sin(u), v],
+                                                       dtype=torch.float64))
+    u, v = 0.6, -0.4
+    assert torch.allclose(enneper(p)[0], torch.tensor([u * (1 - u * u / 3 + v * v) / 3, v * (1 - v * v / 3 + u * u) / 3,
+                                                       (u * u - v * v) / 3], dtype=torch.float64))
+    assert torch.allclose(peano(p)[1], torch.tensor([0.0, 0.5, (0 - 0.5) * (0.5 - 0)], dtype=torch.float64))
+    t = analytic_target("peano")
+    _, J = t.forward_with_jacobian(p)
+    # ∂z/∂u = 4u(v − u²) − 2u(2u² − v) at (0.3, −0.2)
+    uu, vv = 0.3, -0.2
+    assert float(J[0, 2, 0]) == pytest.approx(4 * uu * (vv - uu**2) - 2 * uu * (2 * uu**2 - vv), rel=1e-9)
+    with pytest.raises(NeuralAtlasError, match="unknown analytic target"):
+        analytic_target("torus")
+
+
+def test_map_onto_an_analytic_target(spheres):
+    pair = map_surfaces(spheres["src"], analytic_target("enneper"), None, None, PairConfig(steps=20), seed=0)
+    m = pair.meta["metrics"]
+    assert np.isfinite(m["d_iso_mean"]) and m["keypoint_error_rel"] is None
+
+
+def test_fit_rotation_recovers_a_rotation():
+    P = np.random.default_rng(0).uniform(-1, 1, (6, 2))
+    t = 0.7
+    R = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+    assert np.allclose(fit_rotation(P, P @ R.T), R)
+
+
+BAD = {
+    "empty.txt": ("", "no keypoints"),
+    "mixed.txt": ("1\n2 3 4\n", "different numbers of columns"),
+    "word.txt": ("1\nfoo\n", "not a number"),
+    "neg.txt": ("-1\n", "non-negative"),
+    "five.txt": ("1 2 3 4 5\n1 2 3 4 5\n", "columns per row"),
+    "nan.txt": ("nan 0 0\n", "non-finite"),
+}
+
+
+@pytest.mark.parametrize("name", list(BAD))
+def test_bad_keypoint_files(tmp_path, name):
+    text, pattern = BAD[name]
+    p = tmp_path / name
+    p.write_text(text)
+    with pytest.raises(KeypointError, match=pattern):
+        read_keypoints(p)
+
+
+def test_keypoints_that_do_not_fit_the_mesh(spheres, tmp_path):
+    src, tgt = spheres["src"], spheres["tgt"]
+    big = tmp_path / "big.txt"
+    big.write_text("1\n99999\n")
+    with pytest.raises(KeypointError, match="out of range"):
+        map_surfaces(src, tgt, read_keypoints(big), read_keypoints(big), PairConfig(steps=1))
+    far = tmp_path / "far.txt"
+    far.write_text("10 10 10\n")
+    with pytest.raises(KeypointError, match="away from the surface"):
+        map_surfaces(src, tgt, read_keypoints(far), read_keypoints(far), PairConfig(steps=1))
+    two = tmp_path / "two.txt"
+    two.write_text("1\n2\n")
+    with pytest.raises(NeuralAtlasError, match="keypoint counts differ"):
+        map_surfaces(src, tgt, read_keypoints(spheres["kp"]), read_keypoints(two), PairConfig(steps=1))
+
+
+def test_cli_map_with_mismatched_keypoints_is_one_line(spheres, tmp_path):
+    two = tmp_path / "two.txt"
+    two.write_text("1\n2\n")
+    r = subprocess.run([sys.executable, "-m", "neuralatlas", "map", str(spheres["src_obj"]), str(spheres["tgt_obj"]),
+                        "-o", str(tmp_path / "m.npz"), "--keypoints-src", str(spheres["kp"]), "--keypoints-tgt",
+                        str(two)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "counts differ" in r.stderr
+    assert not (tmp_path / "m.npz").exists()
