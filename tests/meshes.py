@@ -79,3 +79,18 @@ def write_obj(path, V, F):
         for t in F:
             f.write(f"f {t[0] + 1} {t[1] + 1} {t[2] + 1}\n")
     return path
+
+
+def flat_ellipse(a: float = 2.0, b: float = 1.0, n: int = 40):
+    """A flat elliptic disk (z = 0) triangulated by Delaunay: no corners, anisotropic against a circle."""
+    from scipy.spatial import Delaunay
+
+    t = np.linspace(0, 2 * np.pi, 4 * n, endpoint=False)
+    B = np.c_[a * np.cos(t), b * np.sin(t)]
+    h = 2 * a / n
+    xs, ys = np.meshgrid(np.arange(-a, a, h * 0.9), np.arange(-b, b, h * 0.9))
+    P = np.c_[xs.ravel(), ys.ravel()]
+    P = P[(P[:, 0] / a) ** 2 + (P[:, 1] / b) ** 2 < (1 - 0.6 * h / b) ** 2]
+    UV = np.r_[B, P]
+    F = Delaunay(UV).simplices
+    return np.c_[UV, np.zeros(len(UV))], np.asarray(F, dtype=np.int64)

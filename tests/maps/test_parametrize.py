@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import neuralatlas as na
-from meshes import grid_disk, write_obj
+from meshes import flat_ellipse, grid_disk, write_obj
 from neuralatlas.errors import NeuralAtlasError
 from neuralatlas.maps import fit_surface_map, preset
 from neuralatlas.maps.parametrize import ParametrizeConfig, mesh_uv_metrics, parametrize
@@ -16,10 +16,8 @@ from neuralatlas.maps.parametrize import ParametrizeConfig, mesh_uv_metrics, par
 
 @pytest.fixture(scope="module")
 def flat_phi(tmp_path_factory):
-    """A flat square: its prepared map squeezes it onto the circle; the free-boundary optimum is an isometry."""
-    V, F = grid_disk(14)
-    V = V.copy()
-    V[:, 2] = 0.0
+    """A flat ellipse: its prepared map squeezes it onto the circle; the free-boundary optimum is an isometry."""
+    V, F = flat_ellipse()
     surf = na.prepare(write_obj(tmp_path_factory.mktemp("flat") / "flat.obj", V, F))
     return fit_surface_map(surf, preset("fast", steps=5), seed=0)
 
@@ -38,8 +36,8 @@ def test_free_boundary_iso_recovers_an_isometry(flat_phi):
     res = parametrize(flat_phi, ParametrizeConfig(steps=300, batch_size=2048), slim_iterations=30)
     m = res.meta["metrics"]
     assert m["flipped_triangles"] == 0
-    assert m["d_iso_mean"] < m["input"]["d_iso_mean"]
-    assert m["d_iso_mean"] < 4.15
+    assert m["input"]["d_iso_mean"] > 4.5
+    assert m["d_iso_mean"] < 4.05
     assert m["slim_free"]["d_iso_mean"] < 4.05
 
 

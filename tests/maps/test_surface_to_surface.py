@@ -217,3 +217,22 @@ def test_cli_map_with_mismatched_keypoints_is_one_line(spheres, tmp_path):
                         str(two)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "counts differ" in r.stderr
     assert not (tmp_path / "m.npz").exists()
+
+
+def test_texture_transfer_dense_correspondence_and_picture(spheres, tmp_path):
+    kp = read_keypoints(spheres["kp"])
+    pair = map_surfaces(spheres["src"], spheres["tgt"], kp, kp, PairConfig(steps=50, batch_size=1024), seed=0)
+    files = pair.transfer_texture(tmp_path / "tex")
+    m = na.geometry.read_mesh(files["obj"])
+    assert m.FUV is not None and m.texture is not None
+    assert m.F.shape[0] == spheres["F"].shape[0]
+    assert (m.FUV >= 0).all() and (m.FUV <= 1).all()
+    c = pair.dense_correspondence()
+    assert c["source_vertex"].shape[0] == 642 and c["target_xyz"].shape == (642, 3)
+    assert np.allclose(c["barycentric"].sum(1), 1)
+    from neuralatlas.viz.maps import render_pair
+    from PIL import Image
+
+    png = render_pair(pair, tmp_path / "pair.png")
+    im = np.asarray(Image.open(png))
+    assert im.shape[0] > 300 and im.std() > 20

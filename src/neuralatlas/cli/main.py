@@ -268,6 +268,10 @@ def cmd_map(args: argparse.Namespace) -> int:
     pair.meta["command"] = args.command_line
     pair.save(args.output)
     doc = {"output": args.output, **pair.meta["metrics"], "total_seconds": round(time.perf_counter() - t0, 3)}
+    if not args.no_preview:
+        from ..viz.maps import render_pair
+
+        doc["preview"] = str(render_pair(pair, _preview_path(Path(args.output))))
     _report(args, doc, _map_text)
     return 0
 
@@ -283,16 +287,32 @@ def _map_text(d: dict) -> str:
 
 
 def cmd_transfer(args: argparse.Namespace) -> int:
+    from ..errors import NeuralAtlasError
     from ..io.keypoints import read_keypoints
+    from ..io.npzfile import write_npz
     from ..maps.pair import SurfacePair
 
     pair = SurfacePair.load(args.map)
-    pts = pair.transfer(read_keypoints(args.points))
-    doc = {"points": pts}
-    if args.json:
+    if args.points is None and args.dense is None and args.texture_out is None:
+        raise NeuralAtlasError("give --points FILE, --dense OUT.npz or --texture-out DIR")
+    doc = {}
+    if args.points is not None:
+        doc["points"] = pair.transfer(read_keypoints(args.points))
+    if args.dense is not None:
+        c = pair.dense_correspondence()
+        write_npz(args.dense, kind="correspondence", version=1, arrays=c,
+                  descriptions={"source_vertex": "#N source input-vertex ids", "target_xyz": "#N by 3 target points "
+                                "(target's original coordinates)", "target_face": "#N target input-face ids",
+                                "target_vertices": "#N by 3 input-vertex ids of those faces",
+                                "barycentric": "#N by 3 barycentric coordinates w.r.t. target_vertices"},
+                  meta={"map": args.map})
+        doc["dense"] = args.dense
+    if args.texture_out is not None:
+        doc["texture"] = pair.transfer_texture(args.texture_out)
+    if args.json or "points" not in doc:
         _print_json(doc)
     else:
-        for p in pts:
+        for p in doc["points"]:
             print(" ".join(f"{x:.9g}" for x in p["xyz"]))
     return 0
 
@@ -313,14 +333,55 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    """prepare → fit → parametrize on the embedded spot mesh, each stage timed."""
     from ..data import data_path
+    from ..maps import evaluate_map, fit_surface_map, preset
+    from ..maps.parametrize import ParametrizeConfig, parametrize
+    from ..preparation import prepare
 
     out = Path(args.output)
-    ns = argparse.Namespace(**vars(args))
-    ns.mesh = str(data_path("spot"))
-    ns.output = str(out / "spot.prep.npz")
-    ns.boundary, ns.texture, ns.slim_iterations, ns.no_preview = "circle", None, 20, False
-    return cmd_prepare(ns)
+    budget = 10.0 if args.quick else 30.0
+    stages = {}
+    t = time.perf_counter()
+    surf = prepare(data_path("spot"), command=args.command_line)
+    surf.save(out / "spot.prep.npz")
+    _write_preview(surf, out / "spot.prep.png")
+    stages["prepare"] = round(time.perf_counter() - t, 2)
+    t = time.perf_counter()
+    phi = fit_surface_map(surf, preset("fast", budget_s=budget), progress=not args.json)
+    phi.meta["metrics"] = evaluate_map(phi)
+    phi.save(out / "spot.map.npz")
+    _error_png(phi, out / "spot.map.npz")
+    stages["fit"] = round(time.perf_counter() - t, 2)
+    t = time.perf_counter()
+    par = parametrize(phi, ParametrizeConfig(budget_s=budget))
+    par.save(out / "spot.param.npz")
+    stages["parametrize"] = round(time.perf_counter() - t, 2)
+    m, p = phi.meta["metrics"], par.meta["metrics"]
+    doc = {"output": str(out), "stages_seconds": stages,
+           "prepare": {k: surf.meta["summary"][k] for k in ("vertices", "faces", "genus", "uv_flipped_triangles",
+                                                            "uv_sym_dirichlet_mean")},
+           "fit": {k: m[k] for k in ("mean_error_rel", "normal_error_deg_mean", "chamfer_rel", "bytes")},
+           "parametrize": {"d_iso_mean": p["d_iso_mean"], "flipped_triangles": p["flipped_triangles"],
+                           "slim_free_d_iso_mean": p["slim_free"]["d_iso_mean"], "input_d_iso_mean": p["input"]["d_iso_mean"]},
+           "files": sorted(str(f.name) for f in out.iterdir() if not f.name.startswith("."))}
+    _report(args, doc, _demo_text)
+    return 0
+
+
+def _demo_text(d: dict) -> str:
+    f, p, r = d["fit"], d["parametrize"], d["prepare"]
+    st = d["stages_seconds"]
+    return "\n".join([
+        f"demo on the embedded spot mesh → {d['output']}",
+        f"  prepare      {st['prepare']:6.1f} s  {r['vertices']} vertices, genus {r['genus']}, "
+        f"{r['uv_flipped_triangles']} flips, sym. Dirichlet mean {r['uv_sym_dirichlet_mean']:.3f}",
+        f"  fit          {st['fit']:6.1f} s  mean error {f['mean_error_rel']:.1e} of the diagonal, "
+        f"normals {f['normal_error_deg_mean']:.2f}°, {f['bytes']} bytes",
+        f"  parametrize  {st['parametrize']:6.1f} s  D_iso mean {p['d_iso_mean']:.3f} (SLIM free {p['slim_free_d_iso_mean']:.3f}, "
+        f"input {p['input_d_iso_mean']:.3f}), {p['flipped_triangles']} flips",
+        "  files        " + ", ".join(d["files"]),
+    ])
 
 
 def _report(args, doc: dict, text: Callable[[dict], str]) -> None:
@@ -418,18 +479,21 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--fit-budget", type=float, default=20.0, help="seconds per surface fit when given meshes")
     sm.add_argument("--steps", type=int)
     sm.add_argument("--seed", type=int, default=0)
+    sm.add_argument("--no-preview", action="store_true")
     sm.add_argument("--json", action="store_true")
     sm.set_defaults(func=cmd_map)
 
     st = sub.add_parser("transfer", parents=[common], help="send source points through a map")
     st.add_argument("map")
-    st.add_argument("--points", required=True, help="vertex ids, x y z points or .vts of the source")
+    st.add_argument("--points", help="vertex ids, x y z points or .vts of the source")
+    st.add_argument("--dense", help="write every source vertex's target point to this .npz")
+    st.add_argument("--texture-out", help="write the source mesh carrying the target's texture (OBJ+MTL+PNG) here")
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=cmd_transfer)
 
-    sd = sub.add_parser("demo", parents=[common], help="run the main job on the embedded spot mesh")
+    sd = sub.add_parser("demo", parents=[common], help="prepare → fit → parametrize on the embedded spot mesh")
     sd.add_argument("-o", "--output", default="out/demo", help="output folder (default out/demo)")
-    sd.add_argument("--quick", action="store_true", help="the short version (same as the full one at this stage)")
+    sd.add_argument("--quick", action="store_true", help="shorter budgets (10 s per stage instead of 30 s)")
     sd.add_argument("--json", action="store_true")
     sd.set_defaults(func=cmd_demo)
     return p

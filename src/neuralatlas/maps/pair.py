@@ -96,6 +96,74 @@ class SurfacePair:
                         "vertices": clean_to_input[ts.J[ts.F[f]]].tolist(), "barycentric": bary[k].tolist()})
         return out
 
+    def target_uv_of_source_vertices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For every vertex of the source's prepared (cut) mesh: target face (#V,), barycentrics (#V, 3), target Ω uv (#V, 2)."""
+        if isinstance(self.tgt, AnalyticSurface):
+            raise NeuralAtlasError("texture transfer needs a mesh target")
+        from ..geometry.sampling import locate_uv
+
+        q = self.transfer_uv(self.src.surface.UV)
+        r = np.linalg.norm(q, axis=1)
+        q = np.where((r > 1)[:, None], q / np.maximum(r, 1e-12)[:, None] * (1 - 1e-9), q)
+        ts = self.tgt.surface
+        faces, bary = locate_uv(ts.F, ts.UV, q)
+        miss = faces < 0
+        if miss.any():
+            from scipy.spatial import cKDTree
+
+            cen = ts.UV[ts.F].mean(axis=1)
+            _, f2 = cKDTree(cen).query(q[miss])
+            faces[miss] = f2
+            bary[miss] = _bary2d(ts.UV[ts.F[f2]], q[miss])
+        return faces, bary, q
+
+    def transfer_texture(self, out_dir: str | Path, *, name: str = "transfer", checker: int = 16) -> dict:
+        """Write the source mesh (original coordinates) as OBJ + MTL + PNG carrying the target's texture.
+
+        With a textured target (its own UVs and image) the target's texture is used; otherwise a
+        checkerboard over the target's domain. Returns the written paths.
+        """
+        from ..io.npzfile import atomic_path
+
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        faces, bary, q = self.target_uv_of_source_vertices()
+        ts = self.tgt.surface
+        img = ts.texture_image() if ts.FUV is not None else None
+        if img is not None:
+            uv = np.einsum("nk,nkd->nd", bary, ts.FUV[faces])
+        else:
+            uv = 0.5 * (q + 1.0)
+            c = (np.indices((512, 512)).sum(0) // (512 // checker)) % 2
+            img = np.where(c[..., None] == 1, np.array([235, 235, 235]), np.array([40, 90, 160])).astype(np.uint8)
+        from PIL import Image
+
+        png = out / f"{name}.png"
+        with atomic_path(png) as tmp:
+            Image.fromarray(img).save(tmp, format="PNG")
+        mtl = out / f"{name}.mtl"
+        with atomic_path(mtl) as tmp:
+            tmp.write_text(f"newmtl transferred\nKa 1 1 1\nKd 1 1 1\nmap_Kd {png.name}\n")
+        V = self.src.surface.to_input_coordinates(self.src.surface.V)
+        F = self.src.surface.F + 1
+        obj = out / f"{name}.obj"
+        with atomic_path(obj) as tmp:
+            with open(tmp, "w") as f:
+                f.write(f"# neuralatlas texture transfer\nmtllib {mtl.name}\nusemtl transferred\n")
+                np.savetxt(f, V, fmt="v %.8g %.8g %.8g")
+                np.savetxt(f, uv, fmt="vt %.8g %.8g")
+                np.savetxt(f, np.repeat(F, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
+        return {"obj": str(obj), "mtl": str(mtl), "png": str(png)}
+
+    def dense_correspondence(self) -> dict:
+        """Every vertex of the source input mesh (kept by cleaning) → target face, barycentrics, xyz."""
+        ids = np.where(self.src.surface.vmap >= 0)[0]
+        pts = self.transfer(Keypoints("indices", ids, None, "all vertices"))
+        return {"source_vertex": ids, "target_xyz": np.array([p["xyz"] for p in pts]),
+                "target_face": np.array([p.get("face", -1) for p in pts], dtype=np.int64),
+                "target_vertices": np.array([p.get("vertices", [-1, -1, -1]) for p in pts], dtype=np.int64),
+                "barycentric": np.array([p.get("barycentric", [0, 0, 0]) for p in pts])}
+
     # ---------------------------------------------------------------- I/O
     def save(self, path: str | Path) -> Path:
         arrays, desc = {}, {}
@@ -149,12 +217,13 @@ def _bary2d(tri: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 def map_surfaces(src: NeuralSurfaceMap, tgt, kp_src: Optional[Keypoints], kp_tgt: Optional[Keypoints],
                  config: Optional[PairConfig] = None, *, seed: int = 0,
-                 heldout: Optional[tuple[Keypoints, Keypoints]] = None) -> SurfacePair:
+                 heldout: Optional[tuple[Keypoints, Keypoints]] = None, callback=None) -> SurfacePair:
     """Optimise a keypoint-constrained map between two fitted surfaces (or onto an analytic target).
 
     Constraints: the boundary landmarks of surfaces cut through keypoints (same angles
     on both) and every other keypoint (interior). Returns a :class:`SurfacePair` whose
     ``meta["metrics"]`` holds ours, ``proxy`` (H = R) and, with ``heldout``, held-out errors.
+    ``callback(step, H)`` is called after every optimisation step.
     """
     cfg = config or PairConfig()
     Ls, cut_s = landmark_constraints(src.surface)
@@ -181,7 +250,7 @@ def map_surfaces(src: NeuralSurfaceMap, tgt, kp_src: Optional[Keypoints], kp_tgt
         Qs.append(ut[keep])
         Pk, Qk_xyz = us, tgt.surface.evaluate_uv(ut).points
     P, Q = np.concatenate(Ps), np.concatenate(Qs)
-    H, info = optimize_pair(src, tgt, P, Q, cfg, seed=seed)
+    H, info = optimize_pair(src, tgt, P, Q, cfg, seed=seed, callback=callback)
     ho = None
     if heldout is not None:
         hs, ht = heldout

@@ -54,7 +54,7 @@ class ParametrizeConfig:
     steps: Optional[int] = None
     budget_s: float = 60.0
     batch_size: int = 4096
-    lr: float = 1e-3
+    lr: float = 3e-3
     lr_final_ratio: float = 0.05
     fold_weight: float = 1e2          # λ_inv of Eq. 6
     boundary_weight: float = 1e3      # λ_B for circle/square boundaries

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..io.npzfile import atomic_path
 
-__all__ = ["render_error_map"]
+__all__ = ["render_error_map", "render_pair"]
 
 logger = logging.getLogger(__name__)
 
@@ -77,4 +77,80 @@ def render_error_map(phi, path: str | Path, *, resolution: int = 192, size: tupl
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
     logger.info("wrote %s", path)
+    return path
+
+
+def _checker_rgb(q: np.ndarray, squares: int = 12) -> np.ndarray:
+    """Colours (N, 3) uint8 of a checkerboard over Ω ([−1, 1]²), hue along u so the layout can be followed."""
+    from matplotlib import colormaps
+
+    k = np.floor((q + 1.0) / 2.0 * squares).astype(int)
+    odd = (k[:, 0] + k[:, 1]) % 2 == 1
+    base = colormaps["viridis"](np.clip((q[:, 0] + 1) / 2, 0, 1))[:, :3]
+    rgb = np.where(odd[:, None], 0.35 + 0.65 * base, 0.93)
+    return (rgb * 255).astype(np.uint8)
+
+
+def render_pair(pair, path: str | Path, *, size: tuple[int, int] = (1200, 560)) -> Path:
+    """PNG: source and target side by side, one checkerboard carried from the target through the map,
+    and the constraint keypoints as numbered markers on both."""
+    import pyvista as pv
+    import torch
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from .preview import _prefer_egl_without_display
+
+    ss = pair.src.surface
+    Vs = ss.V
+    cen_uv = ss.UV[ss.F].mean(axis=1)
+    q_src = pair.transfer_uv(cen_uv)
+    if getattr(pair.tgt, "surface", None) is not None:
+        ts = pair.tgt.surface
+        Vt, Ft, q_tgt = ts.V, ts.F, ts.UV[ts.F].mean(axis=1)
+    else:
+        from ..maps.export import domain_triangulation
+
+        t = np.linspace(0, 2 * np.pi, 256, endpoint=False)
+        UV, Ft = domain_triangulation(np.c_[np.cos(t), np.sin(t)], 160)
+        with torch.no_grad():
+            Vt = pair.tgt(torch.as_tensor(UV, dtype=torch.float32)).double().numpy()
+        q_tgt = UV[Ft].mean(axis=1)
+    with torch.no_grad():
+        kp_s = pair.src(torch.as_tensor(pair.P, dtype=torch.float32)).double().numpy() if len(pair.P) else None
+        kp_t = pair.tgt(torch.as_tensor(pair.Q, dtype=torch.float32)).double().numpy() if len(pair.Q) else None
+    w, h = size
+    with _prefer_egl_without_display():
+        pl = pv.Plotter(off_screen=True, shape=(1, 2), window_size=(w, h - 60), border=False)
+    try:
+        for k, (V, F, q, kp) in enumerate(((Vs, ss.F, q_src, kp_s), (Vt, Ft, q_tgt, kp_t))):
+            pl.subplot(0, k)
+            pl.set_background((0.93, 0.93, 0.94))
+            mesh = pv.PolyData(V, np.c_[np.full(F.shape[0], 3), F].ravel())
+            mesh.cell_data["rgb"] = _checker_rgb(q)
+            pl.add_mesh(mesh, scalars="rgb", rgb=True, smooth_shading=False)
+            if kp is not None:
+                diag = float(np.linalg.norm(V.max(0) - V.min(0)))
+                pl.add_mesh(pv.PolyData(kp).glyph(geom=pv.Sphere(radius=0.012 * diag), scale=False, orient=False),
+                            color=(0.85, 0.1, 0.1))
+                pl.add_point_labels(kp, [str(i) for i in range(len(kp))], font_size=12, point_size=1,
+                                    shape_opacity=0.5, always_visible=True)
+            pl.view_isometric()
+            pl.reset_camera()
+        img = pl.screenshot(return_img=True)
+    finally:
+        pl.close()
+    fig = Figure(figsize=(w / 100, h / 100), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes([0, 0, 1, 0.9])
+    ax.imshow(img)
+    ax.axis("off")
+    m = pair.meta.get("metrics", {})
+    title = "source (left) → target (right): the target's checkerboard carried by the map"
+    if m:
+        title += f"\nD_iso mean {m['d_iso_mean']:.2f} (proxy {m['proxy']['d_iso_mean']:.2f}), flipped {100 * m['flipped_fraction']:.2f}%"
+    fig.suptitle(title, fontsize=11)
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
     return path
