@@ -37,6 +37,7 @@ import torch
 from ..errors import NeuralAtlasError
 from ..io.npzfile import read_npz, write_npz
 from ..prepared import PreparedSurface
+from .schedule import StepBudget
 from .networks import FeatureGridMLP, GridConfig, ResidualConfig, build_network
 from .surface_map import NeuralSurfaceMap, default_device
 
@@ -339,29 +340,17 @@ def fit_surface_map(surface: PreparedSurface, config: Optional[FitConfig] = None
             raise NeuralAtlasError(f"{resume}: the checkpoint was written with another configuration")
     bar = None
     last_ckpt = time.perf_counter()
-    calib_steps = 10
-    stop_reason = "steps"
-    while True:
-        if total is not None and step >= total:
-            break
-        if config.steps is None and elapsed0 + time.perf_counter() - t0 > config.budget_s:
-            stop_reason = "budget"
-            break
-        if total is None and step == calib_steps:
-            spent = time.perf_counter() - t0
-            per = (time.perf_counter() - t_calib) / max(calib_steps - 1, 1)
-            total = calib_steps + max(0, int((config.budget_s - spent) / max(per, 1e-6)))
-        if step == 1:
-            t_calib = time.perf_counter()
-        if progress and bar is None and total is not None:
+    budget = StepBudget(steps=config.steps, budget_s=config.budget_s, final_ratio=config.lr_final_ratio,
+                        elapsed_s=elapsed0 + time.perf_counter() - t0, total=total)
+    stop_reason = None
+    while not budget.done(step):
+        if progress and bar is None and budget.total is not None:
             from tqdm.auto import tqdm
 
-            bar = tqdm(total=total, initial=step, desc=f"fit ({config.name})", unit="step", leave=False,
+            bar = tqdm(total=budget.total, initial=step, desc=f"fit ({config.name})", unit="step", leave=False,
                        disable=None, mininterval=0.5)
-        frac = step / total if total else 0.0
-        scale = config.lr_final_ratio + (1 - config.lr_final_ratio) * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
         for g in opt.param_groups:
-            g["lr"] = g["initial_lr"] * scale
+            g["lr"] = g["initial_lr"] * budget.scale(step)
         uv, x, n_f = sampler.sample(config.batch_size, boundary_fraction=config.boundary_fraction)
         loss, pos, nrm = _loss(net, uv, x, n_f, config.normal_weight)
         if not torch.isfinite(loss):
@@ -383,7 +372,7 @@ def fit_surface_map(surface: PreparedSurface, config: Optional[FitConfig] = None
             if step % 10 == 0:
                 bar.set_postfix(loss=f"{float(loss.detach()):.2e}")
         if checkpoint is not None and time.perf_counter() - last_ckpt > checkpoint_every_s:
-            _save_checkpoint(Path(checkpoint), net, opt, sampler, step, total, config, history,
+            _save_checkpoint(Path(checkpoint), net, opt, sampler, step, budget.total, config, history,
                              elapsed0 + time.perf_counter() - t0)
             last_ckpt = time.perf_counter()
         if callback is not None:
@@ -394,9 +383,10 @@ def fit_surface_map(surface: PreparedSurface, config: Optional[FitConfig] = None
     if bar is not None:
         bar.close()
     if checkpoint is not None:
-        _save_checkpoint(Path(checkpoint), net, opt, sampler, step, total or step, config, history,
+        _save_checkpoint(Path(checkpoint), net, opt, sampler, step, budget.total or step, config, history,
                          elapsed0 + time.perf_counter() - t0)
     seconds = elapsed0 + time.perf_counter() - t0
+    stop_reason = stop_reason or budget.stop_reason
     meta = {"fit": {"config": config.to_dict(), "seed": seed, "device": str(dev), "iterations": step,
                     "seconds": round(seconds, 3), "stop_reason": stop_reason, "history": history, **info},
             "provenance": {"surface_input": surface.meta.get("provenance", {}).get("input"),

@@ -34,6 +34,7 @@ from ..geometry.clean import triangle_areas
 from ..geometry.parameterize import SQUARE_HALF_SIDE, slim_refine
 from ..io.npzfile import read_npz, write_npz
 from .planar import PlanarMapConfig, ResidualPlanarMap
+from .schedule import StepBudget
 from .surface_map import NeuralSurfaceMap
 
 __all__ = ["ParametrizeConfig", "parametrize", "NeuralParameterization", "distortion_terms", "mesh_uv_metrics",
@@ -171,19 +172,11 @@ def parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = Non
     bnd_uv = torch.as_tensor(surf.UV[surf.boundary], dtype=dt, device=dev)
     t0 = time.perf_counter()
     history = []
-    total = cfg.steps
+    budget = StepBudget(steps=cfg.steps, budget_s=cfg.budget_s, final_ratio=cfg.lr_final_ratio)
     step = 0
-    while True:
-        if total is not None and step >= total:
-            break
-        if cfg.steps is None and time.perf_counter() - t0 > cfg.budget_s:
-            break
-        if total is None and step == 10:
-            per = (time.perf_counter() - t0) / 10
-            total = int(cfg.budget_s / max(per, 1e-6))
-        frac = step / total if total else 0.0
+    while not budget.done(step):
         for g in opt.param_groups:
-            g["lr"] = cfg.lr * (cfg.lr_final_ratio + (1 - cfg.lr_final_ratio) * 0.5 * (1 + math.cos(math.pi * min(frac, 1))))
+            g["lr"] = cfg.lr * budget.scale(step)
         s = surf.sample_surface(cfg.batch_size, seed=int(rng.integers(2**31)))
         p = torch.as_tensor(s.uv, dtype=dt, device=dev)
         D, G, _ = distortion_terms(h, phi, p, energy=cfg.energy, eps=cfg.eps)

@@ -34,6 +34,7 @@ import torch
 from ..diffgeo import fold_barrier, relative_metric, singular_values, symmetric_dirichlet, conformal_energy
 from ..errors import NeuralAtlasError
 from .planar import PlanarMapConfig, ResidualPlanarMap
+from .schedule import StepBudget
 
 __all__ = ["PairConfig", "PAIR_PRESETS", "pair_preset", "fit_rotation", "optimize_pair", "evaluate_pair",
            "CompositeMap"]
@@ -155,17 +156,11 @@ def optimize_pair(src, tgt, P: np.ndarray, Q: np.ndarray, config: Optional[PairC
     Pt = torch.as_tensor(P, dtype=torch.float32)
     Qt = torch.as_tensor(Q, dtype=torch.float32)
     t0 = time.perf_counter()
-    total, step, history = cfg.steps, 0, []
-    while True:
-        if total is not None and step >= total:
-            break
-        if cfg.steps is None and time.perf_counter() - t0 > cfg.budget_s:
-            break
-        if total is None and step == 10:
-            total = int(cfg.budget_s / max((time.perf_counter() - t0) / 10, 1e-6))
-        frac = step / total if total else 0.0
+    budget = StepBudget(steps=cfg.steps, budget_s=cfg.budget_s, final_ratio=cfg.lr_final_ratio)
+    step, history = 0, []
+    while not budget.done(step):
         for g in opt.param_groups:
-            g["lr"] = cfg.lr * (cfg.lr_final_ratio + (1 - cfg.lr_final_ratio) * 0.5 * (1 + math.cos(math.pi * min(frac, 1))))
+            g["lr"] = cfg.lr * budget.scale(step)
         p = torch.as_tensor(_sample_source(src, cfg.batch_size, rng), dtype=torch.float32)
         D, G, out, _, _, _ = _terms(H, src, tgt, p, cfg)
         pb = torch.as_tensor(_boundary_points(src.surface, cfg.boundary_samples, rng), dtype=torch.float32)
