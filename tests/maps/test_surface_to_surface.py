@@ -236,3 +236,31 @@ def test_texture_transfer_dense_correspondence_and_picture(spheres, tmp_path):
     png = render_pair(pair, tmp_path / "pair.png")
     im = np.asarray(Image.open(png))
     assert im.shape[0] > 300 and im.std() > 20
+
+
+def test_composition_and_common_domain_map_match_finite_differences():
+    from neuralatlas.diffgeo import singular_values
+    from neuralatlas.maps.compose import CommonDomainMap, Composition
+
+    torch.manual_seed(0)
+    phi = analytic_target("enneper")
+    psi = analytic_target("catenoid")
+    h = ResidualPlanarMap()
+    with torch.no_grad():
+        h.mlp.linears[-1].weight.normal_(std=0.05)
+    h = h.double()
+    p = torch.rand(40, 2, dtype=torch.float64) * 0.8 - 0.4
+    comp = Composition(psi, h)
+    y, J = comp.forward_with_jacobian(p)
+    eps = 1e-6
+    fd = torch.stack([(comp(p + torch.tensor([eps, 0.0], dtype=p.dtype)) - comp(p - torch.tensor([eps, 0.0], dtype=p.dtype))) / (2 * eps),
+                      (comp(p + torch.tensor([0.0, eps], dtype=p.dtype)) - comp(p - torch.tensor([0.0, eps], dtype=p.dtype))) / (2 * eps)], -1)
+    assert torch.allclose(J, fd, atol=1e-6)
+    f = CommonDomainMap(phi, psi, h)
+    Jf = f.jacobian(p)
+    # slow reference: singular values of J_f (rank 2) equal sqrt(eig(metric))
+    s_ref = torch.linalg.svdvals(Jf)[:, :2]
+    assert torch.allclose(s_ref, singular_values(f.metric(p)), rtol=1e-6, atol=1e-9)
+    # f maps φ's tangent vectors to ψ∘h's: J_f J_φ = J_{ψ∘h}
+    _, Jphi = phi.forward_with_jacobian(p)
+    assert torch.allclose(Jf @ Jphi, J, atol=1e-9)
