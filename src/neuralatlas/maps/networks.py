@@ -189,6 +189,10 @@ class FeatureGridMLP(nn.Module):
         return val, torch.stack([du, dv], dim=-1)
 
     def features(self, uv: Tensor, with_jac: bool = False):
+        if not torch.isfinite(uv).all():
+            from ..errors import NeuralAtlasError
+
+            raise NeuralAtlasError("non-finite domain points given to a feature-grid map")
         vals, jacs = [uv], []
         if with_jac:
             jacs.append(torch.eye(2, dtype=uv.dtype, device=uv.device).expand(uv.shape[0], 2, 2))
@@ -209,6 +213,7 @@ class FeatureGridMLP(nn.Module):
         if self.direct is not None:
             x = x + self._level(self.direct, self.cfg.direct_resolution, uv, False)[0]
         return x
+
 
     def forward_with_jacobian(self, uv: Tensor) -> tuple[Tensor, Tensor]:
         x, J = self.features(uv, with_jac=True)

@@ -34,10 +34,10 @@ from ..geometry.clean import triangle_areas
 from ..geometry.parameterize import SQUARE_HALF_SIDE, slim_refine
 from ..io.npzfile import read_npz, write_npz
 from .planar import PlanarMapConfig, ResidualPlanarMap
-from .schedule import StepBudget
+from .schedule import StepBudget, finite_gradients
 from .surface_map import NeuralSurfaceMap
 
-__all__ = ["ParametrizeConfig", "parametrize", "NeuralParameterization", "distortion_terms", "mesh_uv_metrics",
+__all__ = ["ParametrizeConfig", "parametrize", "regular_points", "NeuralParameterization", "distortion_terms", "mesh_uv_metrics",
            "slim_free_boundary"]
 
 logger = logging.getLogger(__name__)
@@ -84,9 +84,22 @@ def distortion_terms(h, phi, p: torch.Tensor, *, energy: str = "iso", eps: float
     hp, Jh = h.forward_with_jacobian(p)
     with torch.no_grad():
         Jphi = phi.jacobian(p)
+        valid = regular_points(Jphi)
     M = relative_metric(Jh, Jphi)
     D = symmetric_dirichlet(M, eps=eps) if energy == "iso" else conformal_energy(M)
+    D = torch.where(valid, D.clamp(max=1e6), torch.zeros_like(D))
     return D, fold_barrier(Jh), hp
+
+
+def regular_points(J: torch.Tensor, *, ratio: float = 0.02) -> torch.Tensor:
+    """Mask (N,) of points where a surface map is regular: area factor √det(JᵀJ) above
+    ``ratio`` × its median. A fitted φ can be nearly singular at isolated points (a
+    bilinear cell that folds); there its tangent frame is meaningless and one such
+    sample would dominate a distortion mean, so objectives skip them."""
+    from ..diffgeo import det_2x2, first_fundamental_form
+
+    area = torch.sqrt(det_2x2(first_fundamental_form(J)).clamp_min(0))
+    return area > ratio * area.median()
 
 
 def _boundary_sdf2(hp: torch.Tensor, shape: str) -> torch.Tensor:
@@ -173,7 +186,7 @@ def parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = Non
     t0 = time.perf_counter()
     history = []
     budget = StepBudget(steps=cfg.steps, budget_s=cfg.budget_s, final_ratio=cfg.lr_final_ratio)
-    step = 0
+    step, skipped = 0, 0
     while not budget.done(step):
         for g in opt.param_groups:
             g["lr"] = cfg.lr * budget.scale(step)
@@ -190,6 +203,9 @@ def parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = Non
             raise NeuralAtlasError(f"parameterisation diverged at step {step}; try a lower learning rate")
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        skipped += not finite_gradients(h)
+        if skipped > max(10, step // 10):
+            raise NeuralAtlasError(f"parameterisation diverged (non-finite gradients at {skipped} steps)")
         opt.step()
         step += 1
         if step % 25 == 0 or step == 1:

@@ -11,7 +11,9 @@ import math
 import time
 from typing import Optional
 
-__all__ = ["StepBudget"]
+import torch
+
+__all__ = ["StepBudget", "finite_gradients"]
 
 
 class StepBudget:
@@ -50,3 +52,13 @@ class StepBudget:
         """Cosine factor for the learning rate at ``step``."""
         frac = min(step / self.total, 1.0) if self.total else 0.0
         return self.final_ratio + (1 - self.final_ratio) * 0.5 * (1 + math.cos(math.pi * frac))
+
+
+def finite_gradients(module: torch.nn.Module) -> bool:
+    """True if all gradients of ``module`` are finite; otherwise zero them so the step changes nothing."""
+    grads = [p.grad for p in module.parameters() if p.grad is not None]
+    if all(torch.isfinite(g).all() for g in grads):
+        return True
+    for g in grads:
+        g.zero_()
+    return False

@@ -34,7 +34,8 @@ import torch
 from ..diffgeo import fold_barrier, relative_metric, singular_values, symmetric_dirichlet, conformal_energy
 from ..errors import NeuralAtlasError
 from .planar import PlanarMapConfig, ResidualPlanarMap
-from .schedule import StepBudget
+from .schedule import StepBudget, finite_gradients
+from .parametrize import regular_points
 
 __all__ = ["PairConfig", "PAIR_PRESETS", "pair_preset", "fit_rotation", "optimize_pair", "evaluate_pair",
            "CompositeMap"]
@@ -123,13 +124,15 @@ def _terms(H, src, tgt, p, cfg: PairConfig):
     q, JH = H.forward_with_jacobian(p)
     with torch.no_grad():
         Js = src.jacobian(p)
+        regular = regular_points(Js)
     r = q.norm(dim=1)
     inside = r <= 1.0
     qc = torch.where(inside[:, None], q, q / r.clamp_min(1e-12)[:, None])  # evaluate ψ inside Ω only
     _, Jt = tgt.forward_with_jacobian(qc)
     M = relative_metric(Jt @ JH, Js)
     D = symmetric_dirichlet(M, eps=cfg.eps) if cfg.energy == "iso" else conformal_energy(M)
-    D = torch.where(inside, D, torch.zeros_like(D))
+    ok = inside & regular
+    D = torch.where(ok, D.clamp(max=1e6), torch.zeros_like(D))
     out = (r - 1.0).clamp_min(0.0) ** 2
     return D, fold_barrier(JH), out, M, JH, inside
 
@@ -157,7 +160,7 @@ def optimize_pair(src, tgt, P: np.ndarray, Q: np.ndarray, config: Optional[PairC
     Qt = torch.as_tensor(Q, dtype=torch.float32)
     t0 = time.perf_counter()
     budget = StepBudget(steps=cfg.steps, budget_s=cfg.budget_s, final_ratio=cfg.lr_final_ratio)
-    step, history = 0, []
+    step, history, skipped = 0, [], 0
     while not budget.done(step):
         for g in opt.param_groups:
             g["lr"] = cfg.lr * budget.scale(step)
@@ -171,6 +174,9 @@ def optimize_pair(src, tgt, P: np.ndarray, Q: np.ndarray, config: Optional[PairC
             raise NeuralAtlasError(f"map optimisation diverged at step {step}; try a lower learning rate")
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        skipped += not finite_gradients(H.h)
+        if skipped > max(10, step // 10):
+            raise NeuralAtlasError(f"map optimisation diverged (non-finite gradients at {skipped} steps)")
         opt.step()
         step += 1
         if step % 25 == 0 or step == 1:
