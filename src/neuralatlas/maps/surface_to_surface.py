@@ -55,9 +55,11 @@ class PairConfig:
     boundary_samples: int = 256
     lr: float = 1e-3
     lr_final_ratio: float = 0.05
-    keypoint_weight: float = 1e3     # λ_C
+    # Measured on teddy_1 → teddy_2 (60 s): λ_C 1e3 / λ_inv 1e2 at lr 1e-3 folded 5 % of the
+    # samples; λ_C 1e2 / λ_inv 1e5 gave no fold. The paper preset keeps the paper's weights.
+    keypoint_weight: float = 1e2     # λ_C
     boundary_weight: float = 1e4     # λ_B
-    fold_weight: float = 1e2         # λ_inv
+    fold_weight: float = 1e5         # λ_inv
     eps: float = 0.01
     network: dict = field(default_factory=lambda: asdict(PlanarMapConfig()))
 
@@ -196,7 +198,8 @@ def evaluate_pair(H, src, tgt, P: np.ndarray, Q_xyz: np.ndarray, *, samples: int
 
     ``P``: (K, 2) source keypoints in Ω; ``Q_xyz``: (K, 3) target keypoints in the
     target's normalised coordinates. ``heldout``: optional (P_h, Q_h_xyz) not
-    used as constraints. Distortion with ε = 0 (the true symmetric Dirichlet, 4 at an isometry).
+    used as constraints. Distortion with ε = 0 (the true symmetric Dirichlet, 4 at an isometry)
+    over the samples that land inside Ω without a fold (folds are ``flipped_fraction``).
     """
     rng = np.random.default_rng(seed)
     p = torch.as_tensor(_sample_source(src, samples, rng), dtype=torch.float32)
@@ -207,10 +210,11 @@ def evaluate_pair(H, src, tgt, P: np.ndarray, Q_xyz: np.ndarray, *, samples: int
     _, Jt = tgt.forward_with_jacobian(qc)
     Js = src.jacobian(p)
     M = relative_metric(Jt @ JH, Js)
-    d_iso = symmetric_dirichlet(M, eps=0.0)[inside].double().numpy()
-    s = singular_values(M)[inside].double().numpy()
-    d_conf = s[:, 0] / np.maximum(s[:, 1], 1e-12)
     det = torch.linalg.det(JH)
+    valid = inside & (det > 0)  # folded samples are counted by flipped_fraction, not averaged
+    d_iso = symmetric_dirichlet(M, eps=0.0)[valid].double().numpy()
+    s = singular_values(M)[valid].double().numpy()
+    d_conf = s[:, 0] / np.maximum(s[:, 1], 1e-12)
     diag_t = _diag(tgt)
 
     def kp_err(Pk, Qk):
