@@ -8,7 +8,6 @@ sys.path.insert(0, str(Path(__file__).parent))
 os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
 
 DATA = Path(__file__).parent / "data"
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
 @pytest.fixture

@@ -10,7 +10,6 @@ import datetime as _dt
 import io as _io
 import logging
 import platform
-import sys
 import time
 from pathlib import Path
 from typing import Optional
@@ -93,7 +92,6 @@ def _landmark_boundary(cut, c: np.ndarray, V: np.ndarray):
     from .geometry.parameterize import boundary_to_circle_with_landmarks
 
     bnd = boundary_loops(cut.F)[0]
-    n = len(c)
     expected = list(c) + list(c[-2:0:-1])
     labels = cut.J[bnd]
     start = int(np.where(labels == c[0])[0][0])

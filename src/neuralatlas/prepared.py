@@ -16,7 +16,7 @@ from __future__ import annotations
 import io as _io
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional
+from typing import Optional
 
 import numpy as np
 

@@ -3,10 +3,8 @@ import json
 import subprocess
 import sys
 
-import numpy as np
-import pytest
 
-from meshes import sphere, write_obj
+from meshes import sphere
 
 
 def run(*args, cwd=None):

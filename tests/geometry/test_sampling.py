@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from meshes import sphere
-from neuralatlas.geometry import (area_normalization, clean_mesh, cut_to_disk, locate_uv, parameterize_disk,
+from neuralatlas.geometry import (area_normalization, cut_to_disk, locate_uv, parameterize_disk,
                                   sample_domain, sample_surface, triangle_areas, uv_of_points)
 from neuralatlas.geometry.sampling import face_normals
 

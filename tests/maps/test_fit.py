@@ -10,7 +10,7 @@ import torch
 import neuralatlas as na
 from meshes import grid_disk, write_obj
 from neuralatlas.errors import FormatError, NeuralAtlasError
-from neuralatlas.maps import (FitConfig, NeuralSurfaceMap, domain_triangulation, evaluate_map, fit_surface_map,
+from neuralatlas.maps import (NeuralSurfaceMap, domain_triangulation, evaluate_map, fit_surface_map,
                               preset)
 from neuralatlas.geometry.distortion import uv_signed_areas
 

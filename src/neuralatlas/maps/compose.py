@@ -12,7 +12,6 @@ map here (neural surface maps, h maps, analytic surfaces, compositions).
 """
 from __future__ import annotations
 
-import torch
 from torch import Tensor, nn
 
 from ..diffgeo import common_domain_jacobian, relative_metric

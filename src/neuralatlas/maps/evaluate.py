@@ -61,14 +61,12 @@ def evaluate_map(phi: NeuralSurfaceMap, *, samples: int = 100_000, chamfer_sampl
     e = np.concatenate(errs) / diag
     a = np.concatenate(angs)
     Ve, Fe, _ = export_mesh(phi, resolution=resolution, space="normalized")
-    rng = np.random.default_rng(seed)
     from ..geometry.sampling import sample_surface
 
     s_in = sample_surface(surf.V, surf.F, surf.UV, chamfer_samples, seed=seed + 1)
     s_ex = sample_surface(Ve, Fe, np.zeros((Ve.shape[0], 2)), chamfer_samples, seed=seed + 2)
     d1 = point_to_mesh_distance(s_in.points, Ve, Fe).mean()
     d2 = point_to_mesh_distance(s_ex.points, surf.V, surf.F).mean()
-    del rng
     return {
         "mean_error_rel": float(e.mean()),
         "p95_error_rel": float(np.quantile(e, 0.95)),

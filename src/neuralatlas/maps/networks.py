@@ -17,7 +17,6 @@ This beats calling autograd once per output row, and works on any device
 """
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, field
 
 import torch

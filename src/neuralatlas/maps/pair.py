@@ -17,12 +17,12 @@ import numpy as np
 import torch
 
 from ..errors import FormatError, NeuralAtlasError
-from ..io.keypoints import Keypoints, keypoints_to_uv, read_keypoints
+from ..io.keypoints import Keypoints, keypoints_to_uv
 from ..io.npzfile import read_npz, write_npz
 from .analytic import AnalyticSurface, analytic_target
 from .planar import PlanarMapConfig, ResidualPlanarMap
 from .surface_map import NeuralSurfaceMap
-from .surface_to_surface import CompositeMap, PairConfig, evaluate_pair, fit_rotation, optimize_pair
+from .surface_to_surface import CompositeMap, PairConfig, evaluate_pair, optimize_pair
 
 __all__ = ["SurfacePair", "landmark_constraints", "map_surfaces", "KIND"]
 

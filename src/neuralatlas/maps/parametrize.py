@@ -18,7 +18,6 @@ Writing a new objective takes a few lines: see :func:`distortion_terms`.
 from __future__ import annotations
 
 import logging
-import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path

@@ -12,7 +12,6 @@ and exports with no other file: ``neuralatlas.load(path)``.
 """
 from __future__ import annotations
 
-from dataclasses import asdict
 from pathlib import Path
 from typing import Optional
 
@@ -138,7 +137,7 @@ class NeuralSurfaceMap(nn.Module):
         state = {k[len("param/"):]: torch.from_numpy(np.array(v)) for k, v in arrays.items() if k.startswith("param/")}
         try:
             net.load_state_dict(state, strict=True)
-        except RuntimeError as exc:
+        except RuntimeError:
             raise FormatError(f"{path}: corrupted map (weights do not fit the architecture)") from None
         if not all(torch.isfinite(t).all() for t in state.values()):
             raise FormatError(f"{path}: corrupted map (non-finite weights)")

@@ -25,7 +25,6 @@ import logging
 import math
 import time
 from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
 from typing import Optional
 
 import numpy as np
