@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -36,6 +36,7 @@ import torch
 from ..errors import NeuralAtlasError
 from ..io.npzfile import read_npz, write_npz
 from ..prepared import PreparedSurface
+from .presets import named_preset
 from .schedule import StepBudget
 from .networks import FeatureGridMLP, GridConfig, ResidualConfig, build_network
 from .surface_map import NeuralSurfaceMap, default_device
@@ -103,13 +104,7 @@ PRESETS: dict[str, Callable[[], FitConfig]] = {"fast": _fast, "paper": _paper}
 
 def preset(name: str, **overrides) -> FitConfig:
     """A named configuration, with keyword overrides (unknown names and keys are errors)."""
-    if name not in PRESETS:
-        raise NeuralAtlasError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
-    cfg = PRESETS[name]()
-    bad = set(overrides) - set(cfg.__dataclass_fields__)
-    if bad:
-        raise NeuralAtlasError(f"unknown fit options: {', '.join(sorted(bad))}")
-    return replace(cfg, **overrides)
+    return named_preset(PRESETS, name, overrides, what="fit")
 
 
 class SurfaceSampler:

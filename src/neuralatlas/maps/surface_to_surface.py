@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Optional
 
 import numpy as np
@@ -33,6 +33,7 @@ import torch
 from ..diffgeo import fold_barrier, relative_metric, singular_values, symmetric_dirichlet, conformal_energy
 from ..errors import NeuralAtlasError
 from .planar import PlanarMapConfig, ResidualPlanarMap
+from .presets import named_preset
 from .schedule import StepBudget, finite_gradients
 from .parametrize import regular_points
 
@@ -75,13 +76,8 @@ PAIR_PRESETS = {
 
 
 def pair_preset(name: str, **overrides) -> PairConfig:
-    if name not in PAIR_PRESETS:
-        raise NeuralAtlasError(f"unknown preset {name!r}; choose one of {', '.join(PAIR_PRESETS)}")
-    cfg = PAIR_PRESETS[name]()
-    bad = set(overrides) - set(cfg.__dataclass_fields__)
-    if bad:
-        raise NeuralAtlasError(f"unknown map options: {', '.join(sorted(bad))}")
-    return replace(cfg, **overrides)
+    """A named map configuration with keyword overrides (unknown names and keys are errors)."""
+    return named_preset(PAIR_PRESETS, name, overrides, what="map")
 
 
 def fit_rotation(P: np.ndarray, Q: np.ndarray) -> np.ndarray:

@@ -13,6 +13,25 @@ __all__ = ["render_error_map", "render_pair"]
 logger = logging.getLogger(__name__)
 
 
+def _render_panels(n: int, window: tuple[int, int], draw) -> np.ndarray:
+    """Offscreen pyvista screenshot (H, W, 3) of ``n`` side-by-side viewports; ``draw(plotter, k)`` fills viewport k."""
+    import pyvista as pv
+
+    from .preview import _prefer_egl_without_display
+
+    with _prefer_egl_without_display():
+        pl = pv.Plotter(off_screen=True, shape=(1, n), window_size=window, border=False)
+    try:
+        for k in range(n):
+            pl.subplot(0, k)
+            pl.set_background((0.93, 0.93, 0.94))
+            draw(pl, k)
+            pl.reset_camera()
+        return pl.screenshot(return_img=True)
+    finally:
+        pl.close()
+
+
 def render_error_map(phi, path: str | Path, *, resolution: int = 192, size: tuple[int, int] = (1000, 520)) -> Path:
     """PNG: φ's exported mesh coloured by |φ(p) − f(p)| / diagonal (log scale), with a colour bar.
 
@@ -43,23 +62,15 @@ def render_error_map(phi, path: str | Path, *, resolution: int = 192, size: tupl
     rgb = (colormaps["inferno"](norm(np.nan_to_num(err, nan=hi)))[:, :3] * 255).astype(np.uint8)
     mesh = pv.PolyData(V, np.c_[np.full(F.shape[0], 3), F].ravel())
     mesh.point_data["rgb"] = rgb
-    from .preview import _prefer_egl_without_display
-
     w, h = size
-    with _prefer_egl_without_display():
-        pl = pv.Plotter(off_screen=True, shape=(1, 2), window_size=(w, h - 80), border=False)
-    try:
-        for k, az in enumerate((30, 210)):
-            pl.subplot(0, k)
-            pl.set_background((0.93, 0.93, 0.94))
-            pl.add_mesh(mesh, scalars="rgb", rgb=True, smooth_shading=True)
-            pl.view_xy()
-            pl.camera.azimuth = az
-            pl.camera.elevation = 20
-            pl.reset_camera()
-        img = pl.screenshot(return_img=True)
-    finally:
-        pl.close()
+
+    def draw(pl, k):
+        pl.add_mesh(mesh, scalars="rgb", rgb=True, smooth_shading=True)
+        pl.view_xy()
+        pl.camera.azimuth = (30, 210)[k]
+        pl.camera.elevation = 20
+
+    img = _render_panels(2, (w, h - 80), draw)
     fig = Figure(figsize=(w / 100, h / 100), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_axes([0, 0.2, 1, 0.73])
@@ -99,8 +110,6 @@ def render_pair(pair, path: str | Path, *, size: tuple[int, int] = (1200, 560)) 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from .preview import _prefer_egl_without_display
-
     ss = pair.src.surface
     Vs = ss.V
     cen_uv = ss.UV[ss.F].mean(axis=1)
@@ -120,26 +129,22 @@ def render_pair(pair, path: str | Path, *, size: tuple[int, int] = (1200, 560)) 
         kp_s = pair.src(torch.as_tensor(pair.P, dtype=torch.float32)).double().numpy() if len(pair.P) else None
         kp_t = pair.tgt(torch.as_tensor(pair.Q, dtype=torch.float32)).double().numpy() if len(pair.Q) else None
     w, h = size
-    with _prefer_egl_without_display():
-        pl = pv.Plotter(off_screen=True, shape=(1, 2), window_size=(w, h - 60), border=False)
-    try:
-        for k, (V, F, q, kp) in enumerate(((Vs, ss.F, q_src, kp_s), (Vt, Ft, q_tgt, kp_t))):
-            pl.subplot(0, k)
-            pl.set_background((0.93, 0.93, 0.94))
-            mesh = pv.PolyData(V, np.c_[np.full(F.shape[0], 3), F].ravel())
-            mesh.cell_data["rgb"] = _checker_rgb(q)
-            pl.add_mesh(mesh, scalars="rgb", rgb=True, smooth_shading=False)
-            if kp is not None:
-                diag = float(np.linalg.norm(V.max(0) - V.min(0)))
-                pl.add_mesh(pv.PolyData(kp).glyph(geom=pv.Sphere(radius=0.012 * diag), scale=False, orient=False),
-                            color=(0.85, 0.1, 0.1))
-                pl.add_point_labels(kp, [str(i) for i in range(len(kp))], font_size=12, point_size=1,
-                                    shape_opacity=0.5, always_visible=True)
-            pl.view_isometric()
-            pl.reset_camera()
-        img = pl.screenshot(return_img=True)
-    finally:
-        pl.close()
+    panels = ((Vs, ss.F, q_src, kp_s), (Vt, Ft, q_tgt, kp_t))
+
+    def draw(pl, k):
+        V, F, q, kp = panels[k]
+        mesh = pv.PolyData(V, np.c_[np.full(F.shape[0], 3), F].ravel())
+        mesh.cell_data["rgb"] = _checker_rgb(q)
+        pl.add_mesh(mesh, scalars="rgb", rgb=True, smooth_shading=False)
+        if kp is not None:
+            diag = float(np.linalg.norm(V.max(0) - V.min(0)))
+            pl.add_mesh(pv.PolyData(kp).glyph(geom=pv.Sphere(radius=0.012 * diag), scale=False, orient=False),
+                        color=(0.85, 0.1, 0.1))
+            pl.add_point_labels(kp, [str(i) for i in range(len(kp))], font_size=12, point_size=1,
+                                shape_opacity=0.5, always_visible=True)
+        pl.view_isometric()
+
+    img = _render_panels(2, (w, h - 60), draw)
     fig = Figure(figsize=(w / 100, h / 100), dpi=100)
     FigureCanvasAgg(fig)
     ax = fig.add_axes([0, 0, 1, 0.9])
