@@ -194,7 +194,8 @@ def evaluate_pair(H, src, tgt, P: np.ndarray, Q_xyz: np.ndarray, *, samples: int
     ``P``: (K, 2) source keypoints in Ω; ``Q_xyz``: (K, 3) target keypoints in the
     target's normalised coordinates. ``heldout``: optional (P_h, Q_h_xyz) not
     used as constraints. Distortion with ε = 0 (the true symmetric Dirichlet, 4 at an isometry)
-    over the samples that land inside Ω without a fold (folds are ``flipped_fraction``).
+    over the samples that land inside Ω without a fold (folds are ``flipped_fraction``) where
+    the fitted source is regular (the rest is ``singular_fraction``).
     """
     rng = np.random.default_rng(seed)
     p = torch.as_tensor(_sample_source(src, samples, rng), dtype=torch.float32)
@@ -206,7 +207,10 @@ def evaluate_pair(H, src, tgt, P: np.ndarray, Q_xyz: np.ndarray, *, samples: int
     Js = src.jacobian(p)
     M = relative_metric(Jt @ JH, Js)
     det = torch.linalg.det(JH)
-    valid = inside & (det > 0)  # folded samples are counted by flipped_fraction, not averaged
+    regular = regular_points(Js)
+    # folded samples are counted by flipped_fraction, not averaged; samples where the fitted
+    # source φ is (nearly) singular have no tangent frame and are counted by singular_fraction
+    valid = inside & (det > 0) & regular
     d_iso = symmetric_dirichlet(M, eps=0.0)[valid].double().numpy()
     s = singular_values(M)[valid].double().numpy()
     d_conf = s[:, 0] / np.maximum(s[:, 1], 1e-12)
@@ -234,7 +238,8 @@ def evaluate_pair(H, src, tgt, P: np.ndarray, Q_xyz: np.ndarray, *, samples: int
     out = {"d_iso_median": float(np.median(d_iso)), "d_iso_mean": float(d_iso.mean()),
            "d_conf_median": float(np.median(d_conf)), "flipped_fraction": float((det < 0).double().mean()),
            "keypoint_error_rel": kp_err(P, Q_xyz), "coverage": float(occ[disk].mean()),
-           "outside_fraction": float((~inside).double().mean()), "boundary_error": bnd_err}
+           "outside_fraction": float((~inside).double().mean()), "boundary_error": bnd_err,
+           "singular_fraction": float((~regular).double().mean())}
     if heldout is not None:
         out["heldout_keypoint_error_rel"] = kp_err(*heldout)
     return out
