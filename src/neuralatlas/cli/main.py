@@ -124,11 +124,8 @@ def _error_png(phi, out: Path) -> Path:
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    import torch
-
     from ..maps import evaluate_map, fit_surface_map, peak_rss_mb, preset
 
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     t0 = time.perf_counter()
     surf = _load_or_prepare(args.input, args.command_line)
     overrides = {"budget_s": args.budget}

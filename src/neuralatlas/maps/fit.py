@@ -33,6 +33,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import torch
 
+from ..diffgeo import normals
 from ..errors import NeuralAtlasError
 from ..io.npzfile import read_npz, write_npz
 from ..prepared import PreparedSurface
@@ -231,8 +232,6 @@ def _optimizer(config: FitConfig, net: torch.nn.Module):
 
 
 def _loss(net, uv, x, n_f, normal_weight: float):
-    from ..diffgeo import normals
-
     if normal_weight > 0:
         y, J = net.forward_with_jacobian(uv)
         pos = (y - x).square().sum(1).mean()
