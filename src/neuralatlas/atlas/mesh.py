@@ -1,0 +1,217 @@
+"""From distribution to domain to mesh (Sec. 3.2, Fig. 3), textures and pictures.
+
+* :func:`domain_mesh`: threshold the learned density P on a grid and keep the
+  triangles whose three corners have density ≥ ``threshold`` × the mean
+  density of P's own samples (for AtlasNet squares: the whole unit square);
+* :func:`atlas_meshes`: map the triangulated domain with φ_i to one 3D mesh per
+  shape (the file's coordinates); the UVs are the domain coordinates, mapped
+  affinely to [0, 1]² by one common frame, so one texture drawn on the shared
+  domain (a checkerboard or any image) lands consistently on every shape;
+* :func:`write_textured_obj` (OBJ + MTL + PNG), :func:`render_density`,
+  :func:`render_shapes` (matplotlib, offscreen).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+import torch
+
+from ..io.npzfile import atomic_path
+
+__all__ = ["domain_mesh", "atlas_meshes", "checkerboard", "write_textured_obj", "render_density",
+           "render_shapes", "AtlasMesh", "sample_texture"]
+
+
+def _grid(lo: np.ndarray, hi: np.ndarray, res: int) -> tuple[np.ndarray, np.ndarray]:
+    u = np.linspace(lo[0], hi[0], res)
+    v = np.linspace(lo[1], hi[1], res)
+    UU, VV = np.meshgrid(u, v)
+    P = np.c_[UU.ravel(), VV.ravel()]
+    i, j = np.meshgrid(np.arange(res - 1), np.arange(res - 1))
+    a = (j * res + i).ravel()
+    b, c, d = a + 1, a + res, a + res + 1
+    F = np.r_[np.c_[a, b, d], np.c_[a, d, c]]
+    return P, F
+
+
+def _compact(P: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    used = np.unique(F)
+    remap = np.full(len(P), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return P[used], remap[F]
+
+
+def domain_mesh(atlas, *, patch: int = 0, resolution: int = 128, threshold: float = 0.2, seed: int = 0
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Triangulated 2D domain of one patch: ``(uv (n, 2), F (m, 3))`` (see the module docstring)."""
+    dom = atlas.model.domain
+    lo, hi = dom.bounds(patch)
+    P, F = _grid(lo, hi, resolution)
+    if dom.kind == "squares":
+        return P, F
+    dens = dom.density(torch.as_tensor(P, dtype=torch.float32), patch=patch).double().numpy()
+    g = torch.Generator().manual_seed(seed)
+    xs, ps = dom.sample(4000, generator=g)
+    xs = xs[ps == patch]
+    ref = float(dom.density(xs.detach(), patch=patch).mean()) if len(xs) else float(dens.max())
+    keep = (dens[F] >= threshold * ref).all(axis=1)
+    if not keep.any():
+        keep = dens[F].min(axis=1) >= np.quantile(dens[F].min(axis=1), 0.5)
+    return _compact(P, F[keep])
+
+
+class AtlasMesh:
+    """One shape's mesh: ``V (n, 3)`` file coordinates, ``F (m, 3)``, ``UV (n, 2)`` in [0, 1]², ``domain (n, 2)``."""
+
+    def __init__(self, name, V, F, UV, domain, normals):
+        self.name, self.V, self.F, self.UV, self.domain, self.normals = name, V, F, UV, domain, normals
+
+
+def atlas_meshes(atlas, *, resolution: int = 128, threshold: float = 0.2) -> list[AtlasMesh]:
+    """One :class:`AtlasMesh` per shape, all from the same triangulated domain (patches side by side in UV)."""
+    dom = atlas.model.domain
+    parts = [domain_mesh(atlas, patch=p, resolution=resolution, threshold=threshold) for p in range(dom.patches)]
+    if dom.kind == "squares":  # patches laid out in a row of unit squares
+        frames = [(np.array([float(p), 0.0]), 1.0) for p in range(dom.patches)]
+        width = float(dom.patches)
+        uvs = [(P + off) / width for (P, _), (off, _) in zip(parts, frames)]
+    else:
+        allP = np.concatenate([P for P, _ in parts])
+        lo, hi = allP.min(0), allP.max(0)
+        s = float((hi - lo).max()) or 1.0
+        uvs = [(P - lo) / s for P, _ in parts]
+    out = []
+    for i, sh in enumerate(atlas.shapes):
+        Vs, Fs, UVs, Ds, Ns, off = [], [], [], [], [], 0
+        for p, ((P, F), uv) in enumerate(zip(parts, uvs)):
+            X, N = atlas.parametrisation(i, P, np.full(len(P), p, dtype=np.int64))
+            Vs.append(sh.to_input(X)); Ns.append(N); Fs.append(F + off); UVs.append(uv); Ds.append(P)
+            off += len(P)
+        out.append(AtlasMesh(sh.name, np.concatenate(Vs), np.concatenate(Fs), np.concatenate(UVs),
+                             np.concatenate(Ds), np.concatenate(Ns)))
+    return out
+
+
+def checkerboard(size: int = 512, squares: int = 16) -> np.ndarray:
+    """A coloured checkerboard texture (size, size, 3) uint8: hue varies across the domain, so both
+    the position and the orientation of the domain can be read on each shape."""
+    import matplotlib
+
+    t = (np.arange(size) + 0.5) / size
+    U, V = np.meshgrid(t, t)
+    chk = ((np.floor(U * squares) + np.floor(V * squares)) % 2).astype(float)
+    rgb = matplotlib.colormaps["hsv"](0.85 * U)[..., :3] * (0.55 + 0.45 * V[..., None])
+    rgb = rgb * (0.55 + 0.45 * chk[..., None])
+    return (255 * np.clip(rgb[::-1], 0, 1)).astype(np.uint8)  # row 0 is v = 1 (image convention)
+
+
+def sample_texture(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Nearest texel colours (n, 3) in [0, 1] at ``uv (n, 2)`` ∈ [0, 1]² (v up)."""
+    H, W = img.shape[:2]
+    x = np.clip((uv[:, 0] * W).astype(int), 0, W - 1)
+    y = np.clip(((1 - uv[:, 1]) * H).astype(int), 0, H - 1)
+    return img[y, x, :3].astype(float) / 255.0
+
+
+def write_textured_obj(path: str | Path, mesh: AtlasMesh, texture: np.ndarray) -> dict:
+    """Write ``path`` (.obj) with ``vt`` = the mesh's UVs, plus ``.mtl`` and ``.png`` next to it."""
+    from PIL import Image
+
+    path = Path(path)
+    png, mtl = path.with_suffix(".png"), path.with_suffix(".mtl")
+    with atomic_path(png) as tmp:
+        Image.fromarray(np.ascontiguousarray(texture[..., :3])).save(tmp, format="PNG")
+    with atomic_path(mtl) as tmp:
+        tmp.write_text(f"newmtl atlas\nKa 1 1 1\nKd 1 1 1\nmap_Kd {png.name}\n")
+    with atomic_path(path) as tmp:
+        with open(tmp, "w") as f:
+            f.write(f"# neuralatlas surface atlas: {mesh.name}\nmtllib {mtl.name}\nusemtl atlas\n")
+            np.savetxt(f, mesh.V, fmt="v %.8g %.8g %.8g")
+            np.savetxt(f, mesh.UV, fmt="vt %.8g %.8g")
+            FF = mesh.F + 1
+            np.savetxt(f, np.repeat(FF, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
+    return {"obj": str(path), "mtl": str(mtl), "texture": str(png)}
+
+
+def render_density(atlas, path: str | Path, *, resolution: int = 256, texture: Optional[np.ndarray] = None,
+                   meshes: Optional[Sequence[AtlasMesh]] = None) -> Path:
+    """PNG: the learned density P (log scale) with its means, and the thresholded, textured domain."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    dom = atlas.model.domain
+    fig, axes = plt.subplots(1, 2, figsize=(10, 5))
+    ax = axes[0]
+    for p in range(dom.patches):
+        lo, hi = dom.bounds(p)
+        P, _ = _grid(lo, hi, resolution)
+        d = dom.density(torch.as_tensor(P, dtype=torch.float32), patch=p).numpy().reshape(resolution, resolution)
+        ax.imshow(np.log10(d + 1e-3), origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]), cmap="magma",
+                  alpha=1.0 if dom.patches == 1 else 0.6)
+    if dom.kind != "squares":
+        mu = dom.means.detach().numpy()
+        ax.scatter(mu[:, 0], mu[:, 1], s=0.3, c="c", alpha=0.4)
+    ax.set_title(f"learned density P ({dom.kind}, K={dom.K}), log10")
+    ax.set_aspect("equal")
+    ax = axes[1]
+    if meshes:
+        m = meshes[0]
+        tex = texture if texture is not None else checkerboard()
+        col = sample_texture(tex, m.UV[m.F].mean(axis=1))
+        from matplotlib.collections import PolyCollection
+
+        ax.add_collection(PolyCollection(m.UV[m.F], facecolors=col, edgecolors="none"))
+        ax.set_xlim(0, 1); ax.set_ylim(0, 1)
+    ax.set_title("thresholded domain (texture coordinates)")
+    ax.set_aspect("equal")
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    return path
+
+
+def render_shapes(meshes: Sequence[AtlasMesh], path: str | Path, *, texture: Optional[np.ndarray] = None,
+                  max_faces: int = 30_000) -> Path:
+    """PNG: every shape's mesh with the shared-domain texture (flat Lambert shading, two views)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    tex = texture if texture is not None else checkerboard()
+    n = len(meshes)
+    fig = plt.figure(figsize=(3.2 * n, 6.4))
+    for k, m in enumerate(meshes):
+        F = m.F
+        if len(F) > max_faces:
+            F = F[np.random.default_rng(0).choice(len(F), max_faces, replace=False)]
+        tri = m.V[F]
+        c = tri.mean(axis=(0, 1))
+        r = float(np.abs(tri - c).max()) or 1.0
+        fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-12)
+        col = sample_texture(tex, m.UV[F].mean(axis=1))
+        for row, (elev, azim) in enumerate(((20, -60), (20, 120))):
+            ax = fig.add_subplot(2, n, row * n + k + 1, projection="3d")
+            view = np.array([np.cos(np.radians(elev)) * np.cos(np.radians(azim)),
+                             np.cos(np.radians(elev)) * np.sin(np.radians(azim)), np.sin(np.radians(elev))])
+            shade = 0.35 + 0.65 * np.abs(fn @ view)
+            ax.add_collection3d(Poly3DCollection(tri, facecolors=col * shade[:, None], edgecolors="none"))
+            ax.set_xlim(c[0] - r, c[0] + r); ax.set_ylim(c[1] - r, c[1] + r); ax.set_zlim(c[2] - r, c[2] + r)
+            ax.view_init(elev=elev, azim=azim)
+            ax.set_axis_off()
+            if row == 0:
+                ax.set_title(m.name)
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=100)
+    plt.close(fig)
+    return path
