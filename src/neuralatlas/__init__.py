@@ -53,4 +53,8 @@ def load(path):
         from .maps.surface_map import NeuralSurfaceMap
 
         return NeuralSurfaceMap.load(path)
+    if kind == "surface_atlas":
+        from .atlas.result import SurfaceAtlas
+
+        return SurfaceAtlas.load(path)
     raise FormatError(f"{path}: unknown neuralatlas file kind {kind!r}")

@@ -493,6 +493,7 @@ def build_parser() -> argparse.ArgumentParser:
     sd.add_argument("--quick", action="store_true", help="shorter budgets (10 s per stage instead of 30 s)")
     sd.add_argument("--json", action="store_true")
     sd.set_defaults(func=cmd_demo)
+    __import__("neuralatlas.cli.atlas", fromlist=["register"]).register(sub, common)  # atlas, atlas-eval
     return p
 
 
