@@ -278,6 +278,20 @@ def _sample_texture(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return np.clip(top * (1 - fy) + bot * fy + 0.5, 0, 255).astype(np.uint8)
 
 
+def _frame_camera(pl, V: np.ndarray, F: np.ndarray) -> None:
+    """The raised 3/4 front view of the PNG previews (Y up unless the shape is clearly Z up)."""
+    try:
+        from .preview import _cameras
+
+        _, position, focal, up = _cameras(V, F, np.zeros((0, 2), dtype=np.int64), 640 / 480)[0]
+        cam = pl.camera
+        cam.focal_point, cam.position, cam.up = tuple(focal), tuple(position), tuple(up)
+        pl.renderer.reset_camera_clipping_range()
+    except Exception:  # pragma: no cover - a degenerate mesh: fall back to pyvista's default view
+        pl.view_isometric()
+        pl.reset_camera()
+
+
 def _scene_zip(V: np.ndarray, F: np.ndarray, *, scalars: np.ndarray | None, uv: np.ndarray | None,
                texture: np.ndarray | None, rgb: np.ndarray | None, cmap: str, clim, log: bool,
                points: np.ndarray | None, lines: np.ndarray | None, background) -> tuple[bytes, dict]:
@@ -336,8 +350,7 @@ def _scene_zip(V: np.ndarray, F: np.ndarray, *, scalars: np.ndarray | None, uv: 
             pl.add_mesh(pv.PolyData(np.asarray(points, dtype=np.float64)).glyph(
                 geom=pv.Sphere(radius=0.015 * diag, theta_resolution=12, phi_resolution=12),
                 scale=False, orient=False), color=(0.85, 0.1, 0.1))
-        pl.view_isometric()
-        pl.reset_camera()
+        _frame_camera(pl, V, F)
         pl.render()
         initialize_serializers()
         ctx = SynchronizationContext()
@@ -638,7 +651,7 @@ table { border-collapse: collapse; margin: 6px 0; font-size: 14px; background: w
 th, td { border: 1px solid var(--line); padding: 4px 10px; }
 thead th { background: #f0f1f4; text-align: center; }
 tbody th { text-align: left; font-weight: 600; background: #f7f7f9; }
-td.num { text-align: right; font-variant-numeric: tabular-nums; }
+td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
 table.params td { font-family: ui-monospace, monospace; font-size: 13px; }
 .note, figcaption { color: var(--muted); font-size: 13px; margin: 4px 0; }
 figure { margin: 8px 0; }
