@@ -74,6 +74,10 @@ def cmd_prepare(args: argparse.Namespace) -> int:
     doc = _prepare_result(args, surf, out, time.perf_counter() - t0)
     if preview is not None:
         doc["preview"] = str(preview)
+    if args.report:
+        from .report import write_report_for
+
+        doc["report"] = str(write_report_for(surf, args.report, args=args))
     _report(args, doc, _prepare_text)
     return 0
 
@@ -146,6 +150,10 @@ def cmd_fit(args: argparse.Namespace) -> int:
            "peak_rss_mb": peak_rss_mb()}
     if not args.no_preview:
         doc["preview"] = str(_error_png(phi, out))
+    if args.report:
+        from .report import write_report_for
+
+        doc["report"] = str(write_report_for(phi, args.report, args=args))
     _report(args, doc, _fit_text)
     return 0
 
@@ -197,6 +205,10 @@ def cmd_parametrize(args: argparse.Namespace) -> int:
     m = res.meta["metrics"]
     doc = {"output": args.output, "energy": args.energy, "boundary": args.boundary, **m,
            "total_seconds": round(time.perf_counter() - t0, 3)}
+    if args.report:
+        from .report import write_report_for
+
+        doc["report"] = str(write_report_for(res, args.report, args=args, phi=phi))
     _report(args, doc, _param_text)
     return 0
 
@@ -269,6 +281,10 @@ def cmd_map(args: argparse.Namespace) -> int:
         from ..viz.maps import render_pair
 
         doc["preview"] = str(render_pair(pair, _preview_path(Path(args.output))))
+    if args.report:
+        from .report import write_report_for
+
+        doc["report"] = str(write_report_for(pair, args.report, args=args))
     _report(args, doc, _map_text)
     return 0
 
@@ -390,6 +406,7 @@ def _report(args, doc: dict, text: Callable[[dict], str]) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from .. import __version__
+    from .report import add_report_option
 
     p = argparse.ArgumentParser(prog="neuralatlas", description="Neural networks as maps of surfaces.")
     p.add_argument("--version", action="version", version=f"neuralatlas {__version__}")
@@ -410,6 +427,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--no-preview", action="store_true", help="skip the PNG preview")
     sp.add_argument("--json", action="store_true", help="print the result as JSON")
     sp.set_defaults(func=cmd_prepare)
+    add_report_option(sp)
 
     si = sub.add_parser("info", parents=[common], help="describe a neuralatlas result file")
     si.add_argument("file")
@@ -430,6 +448,7 @@ def build_parser() -> argparse.ArgumentParser:
     sf.add_argument("--no-preview", action="store_true")
     sf.add_argument("--json", action="store_true")
     sf.set_defaults(func=cmd_fit)
+    add_report_option(sf)
 
     se = sub.add_parser("eval", parents=[common], help="accuracy of a fitted map against its surface")
     se.add_argument("map")
@@ -457,6 +476,7 @@ def build_parser() -> argparse.ArgumentParser:
     spz.add_argument("--seed", type=int, default=0)
     spz.add_argument("--json", action="store_true")
     spz.set_defaults(func=cmd_parametrize)
+    add_report_option(spz)
 
     sm = sub.add_parser("map", parents=[common], help="keypoint-constrained low-distortion map between two surfaces",
                         description="Optimise h: Ω → Ω so that f ∘ φ = ψ ∘ h minimises the distortion of f (Eq. 8).")
@@ -479,6 +499,7 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--no-preview", action="store_true")
     sm.add_argument("--json", action="store_true")
     sm.set_defaults(func=cmd_map)
+    add_report_option(sm)
 
     st = sub.add_parser("transfer", parents=[common], help="send source points through a map")
     st.add_argument("map")
@@ -494,6 +515,7 @@ def build_parser() -> argparse.ArgumentParser:
     sd.add_argument("--json", action="store_true")
     sd.set_defaults(func=cmd_demo)
     __import__("neuralatlas.cli.atlas", fromlist=["register"]).register(sub, common)  # atlas, atlas-eval
+    __import__("neuralatlas.cli.report", fromlist=["register"]).register(sub, common)  # report
     return p
 
 
