@@ -1,0 +1,199 @@
+"""``neuralatlas implicit``, ``render`` and ``prune``: textured neural implicit surfaces from the command line."""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+__all__ = ["register", "cmd_implicit", "cmd_render", "cmd_prune"]
+
+
+def _read_image(path: str, what: str):
+    import numpy as np
+    from PIL import Image
+
+    from ..errors import FormatError
+
+    p = Path(path)
+    if not p.is_file():
+        raise FormatError(f"{path}: no such {what} image")
+    try:
+        with Image.open(p) as im:
+            im = im.convert("RGBA" if im.mode in ("RGBA", "LA", "P") else "RGB")
+            a = np.asarray(im, dtype=np.uint8).copy()
+    except Exception as exc:
+        raise FormatError(f"{path}: not a readable {what} image ({exc.__class__.__name__})") from None
+    if min(a.shape[:2]) < 2:
+        raise FormatError(f"{path}: the {what} image is smaller than 2 × 2 pixels")
+    return a
+
+
+def _out(doc: dict, args, text: str) -> None:
+    from .main import _print_json
+
+    if args.json:
+        _print_json(doc)
+    else:
+        print(text)
+
+
+def _loadavg():
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:  # pragma: no cover
+        return None
+
+
+def _round(d):
+    if isinstance(d, float):
+        return float(f"{d:.6g}")
+    if isinstance(d, dict):
+        return {k: _round(v) for k, v in d.items()}
+    return d
+
+
+def cmd_implicit(args: argparse.Namespace) -> int:
+    from ..implicit import fit_implicit, preset, render
+
+    overrides = {}
+    if args.budget is not None:
+        overrides["budget_s"] = args.budget
+    if args.steps is not None:
+        overrides["steps"] = args.steps
+    if args.no_baselines:
+        overrides["baselines"] = False
+    cfg = preset(args.preset, **overrides)
+    t0 = time.perf_counter()
+    surf = fit_implicit(args.mesh, cfg, texture=args.texture, atlas=args.atlas, seed=args.seed,
+                        threads=args.threads, command=args.command_line,
+                        progress=None if args.json else (lambda s: print(f"  {s}", flush=True)))
+    seconds = time.perf_counter() - t0
+    surf.meta["seconds"]["total"] = round(seconds, 3)
+    out = Path(args.output)
+    surf.save(out)
+    m = surf.metrics
+    doc = {"output": str(out), "preset": cfg.name,
+           **{k: m[k] for k in ("sdf_surface_error_rel", "sdf_surface_error_max_rel", "chamfer_rel", "chart_accuracy",
+                                "uv_mae", "uv_mae_true_chart", "color_mae", "charts", "bytes", "sdf_bytes",
+                                "input_bytes", "texture_bytes", "compression_ratio")},
+           "file_bytes": out.stat().st_size, "seconds": round(seconds, 3),
+           "seconds_sdf": surf.meta["training"]["sdf"]["seconds"],
+           "atlas": surf.meta["provenance"]["atlas"], "texture_is_default": surf.meta["texture_is_default"],
+           "baselines": m["baselines"], "load_average": _loadavg()}
+    if not args.no_preview:
+        from PIL import Image
+
+        from ..io.npzfile import atomic_path
+
+        png = out.with_name(out.name[:-4] + ".png") if out.name.endswith(".npz") else out.with_suffix(".png")
+        r = render(surf, size=(256, 256), view=tuple(args.view), threads=args.threads)
+        with atomic_path(png) as tmp:
+            Image.fromarray(r.image).save(tmp, format="PNG")
+        doc["preview"] = str(png)
+    if args.export_obj:
+        doc["mesh"] = str(surf.export_obj(args.export_obj))
+    doc = _round(doc)
+    b = doc["baselines"]
+    text = "\n".join([
+        f"implicit surface {doc['output']} in {doc['seconds']:.1f} s ({doc['charts']} charts, atlas from {doc['atlas']})",
+        f"  geometry  surface error {doc['sdf_surface_error_rel']:.2e} (max {doc['sdf_surface_error_max_rel']:.2e}), "
+        f"Chamfer {doc['chamfer_rel']:.2e} (relative to the diagonal)",
+        f"  ours      chart accuracy {doc['chart_accuracy']:.3f}, uv MAE {doc['uv_mae']:.4f}, colour MAE "
+        f"{doc['color_mae']:.4f}",
+        *(f"  {k:9s} uv MAE {v['uv_mae'] if v['uv_mae'] is None else round(v['uv_mae'], 4)}, colour MAE "
+          f"{v['color_mae']:.4f}" for k, v in b.items()),
+        f"  size      {doc['bytes']} bytes of weights vs {doc['input_bytes']} bytes of OBJ "
+        f"(1:{doc['compression_ratio']:.1f})",
+    ] + ([f"  preview   {doc['preview']}"] if doc.get("preview") else []))
+    _out(doc, args, text)
+    return 0
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from PIL import Image
+
+    from ..implicit import ImplicitSurface, render
+    from ..io.npzfile import atomic_path
+
+    surf = ImplicitSurface.load(args.result)
+    tex = _read_image(args.texture, "texture") if args.texture else None
+    nmap = _read_image(args.normal_map, "normal map") if args.normal_map else None
+    r = render(surf, view=tuple(args.view), size=tuple(args.size), texture=tex, normal_map=nmap, mode=args.mode,
+               threads=args.threads)
+    out = Path(args.output)
+    with atomic_path(out, suffix=".png") as tmp:
+        Image.fromarray(r.image).save(tmp, format="PNG")
+    doc = {"output": str(out), "seconds": round(r.seconds, 3), "size": list(args.size), "view": list(args.view),
+           "mode": args.mode, "hit_fraction": round(float(r.hit.mean()), 4), "steps": r.steps,
+           "normal_mapping": nmap is not None, "texture_edited": tex is not None, "load_average": _loadavg()}
+    _out(doc, args, f"rendered {out} ({args.size[0]} × {args.size[1]}) in {r.seconds:.2f} s")
+    return 0
+
+
+def cmd_prune(args: argparse.Namespace) -> int:
+    from ..implicit import ImplicitSurface, PruneConfig, prune_implicit
+
+    surf = ImplicitSurface.load(args.result)
+    cfg = PruneConfig(amount=args.amount, rounds=args.rounds, retrain_s=args.retrain_budget, steps=args.steps)
+    t0 = time.perf_counter()
+    pruned, rows = prune_implicit(surf, cfg, mesh=args.mesh, seed=args.seed, threads=args.threads,
+                                  progress=None if args.json else (lambda s: print(f"  {s}", flush=True)))
+    out = Path(args.output)
+    pruned.save(out)
+    doc = _round({"output": str(out), "amount": args.amount, "sparsity": pruned.sparsity(),
+                  "bytes": pruned.bytes(), "bytes_sparse": pruned.bytes(sparse=True), "file_bytes": out.stat().st_size,
+                  "rounds": rows, "seconds": round(time.perf_counter() - t0, 3), "load_average": _loadavg()})
+    _out(doc, args, f"pruned {out}: {100 * doc['sparsity']:.0f}% of the weights are zero, "
+                    f"{doc['bytes_sparse']} bytes sparse; chart accuracy {rows[-1]['chart_accuracy']:.3f}, "
+                    f"uv MAE {rows[-1]['uv_mae']:.4f} (before: {rows[0]['chart_accuracy']:.3f}, {rows[0]['uv_mae']:.4f})")
+    return 0
+
+
+def register(sub, common) -> None:
+    """Add the ``implicit``, ``render`` and ``prune`` sub-commands to an argparse sub-parser set."""
+    si = sub.add_parser("implicit", parents=[common], help="neural implicit surface with a chart-decomposed UV map",
+                        description="Overfit an SDF network (OverfitSDF) to a mesh, plus a chart classifier and a "
+                                    "chart-conditioned UV network (and the OverfitColor / single-UV baselines).")
+    si.add_argument("mesh", help="triangle mesh (watertight, or with small holes); its UV atlas is used, else xatlas")
+    si.add_argument("--texture", help="texture image overriding the mesh's own (the mesh must have UVs)")
+    si.add_argument("-o", "--output", required=True, help="output .npz (a 256² preview PNG is written next to it)")
+    si.add_argument("--preset", choices=["fast", "paper"], default="fast")
+    si.add_argument("--budget", type=float, help="seconds for sampling and all fits (fast: 90, paper: 1800)")
+    si.add_argument("--steps", type=int, help="exact steps per network (reproducible; overrides --budget)")
+    si.add_argument("--atlas", choices=["auto", "file", "xatlas"], default="auto",
+                    help="UV atlas: the file's, else xatlas (auto); or force one")
+    si.add_argument("--no-baselines", action="store_true", help="skip OverfitColor and the single UV net")
+    si.add_argument("--seed", type=int, default=0)
+    si.add_argument("--threads", type=int, default=1, help="torch threads (default 1; 0 = torch's default)")
+    si.add_argument("--view", type=float, nargs=2, default=[30.0, 15.0], metavar=("AZ", "EL"),
+                    help="preview camera azimuth and elevation in degrees")
+    si.add_argument("--export-obj", help="also write the marching-cubes mesh with predicted UVs (OBJ+MTL+PNG)")
+    si.add_argument("--no-preview", action="store_true")
+    si.add_argument("--json", action="store_true")
+    si.set_defaults(func=cmd_implicit)
+
+    sr = sub.add_parser("render", parents=[common], help="sphere-trace an implicit surface (diffuse/normal mapping)")
+    sr.add_argument("result", metavar="OUT", help="an implicit surface .npz")
+    sr.add_argument("-o", "--output", required=True, help="output PNG")
+    sr.add_argument("--texture", help="texture image replacing the stored one (texture editing)")
+    sr.add_argument("--normal-map", help="tangent-space normal map in the same atlas")
+    sr.add_argument("--view", type=float, nargs=2, default=[30.0, 15.0], metavar=("AZ", "EL"))
+    sr.add_argument("--size", type=int, nargs=2, default=[512, 512], metavar=("W", "H"))
+    sr.add_argument("--mode", choices=["ours", "overfit_color", "single_uv", "normals", "shape"], default="ours")
+    sr.add_argument("--threads", type=int, default=0, help="torch threads (default 0 = torch's default)")
+    sr.add_argument("--json", action="store_true")
+    sr.set_defaults(func=cmd_render)
+
+    sp = sub.add_parser("prune", parents=[common], help="magnitude pruning with retraining of an implicit surface")
+    sp.add_argument("result", metavar="OUT", help="an implicit surface .npz")
+    sp.add_argument("--amount", type=float, required=True, help="final fraction of zero weights, in [0, 1)")
+    sp.add_argument("-o", "--output", required=True)
+    sp.add_argument("--rounds", type=int, default=3)
+    sp.add_argument("--retrain-budget", type=float, default=20.0, help="seconds of retraining per round")
+    sp.add_argument("--steps", type=int, help="exact retraining steps per network and round")
+    sp.add_argument("--mesh", help="the input mesh (default: the path recorded in OUT)")
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--threads", type=int, default=1)
+    sp.add_argument("--json", action="store_true")
+    sp.set_defaults(func=cmd_prune)
