@@ -57,4 +57,8 @@ def load(path):
         from .atlas.result import SurfaceAtlas
 
         return SurfaceAtlas.load(path)
+    if kind == "implicit_surface":
+        from .implicit.model import ImplicitSurface
+
+        return ImplicitSurface.load(path)
     raise FormatError(f"{path}: unknown neuralatlas file kind {kind!r}")

@@ -515,6 +515,7 @@ def build_parser() -> argparse.ArgumentParser:
     sd.add_argument("--json", action="store_true")
     sd.set_defaults(func=cmd_demo)
     __import__("neuralatlas.cli.atlas", fromlist=["register"]).register(sub, common)  # atlas, atlas-eval
+    __import__("neuralatlas.cli.implicit", fromlist=["register"]).register(sub, common)  # implicit, render, prune
     __import__("neuralatlas.cli.report", fromlist=["register"]).register(sub, common)  # report
     return p
 
