@@ -56,9 +56,10 @@ class SirenLayer(nn.Module):
 
     ``first=True``: W ~ U(−1/n, 1/n) (n = in_features), for raw coordinates.
     Otherwise W ~ U(−√(6/n)/ω₀, √(6/n)/ω₀): for inputs with E[x²] = 1/2
-    (arcsine-distributed, e.g. a previous SIREN layer or Fourier features)
-    the pre-activation ω₀ W x has variance 1, so every layer's output has
-    E[y²] = (1 − e⁻²)/2 ≈ 0.432 whatever the depth.
+    (arcsine-distributed, e.g. Fourier features) the pre-activation ω₀ W x
+    has variance 2·E[x²] = 1; through a stack the variances follow
+    v ← 1 − e^{−2v} (E[sin² z] for z ~ N(0, v)) to a fixed point ≈ 0.80, so
+    activations neither vanish nor blow up with depth, whatever ω₀.
     """
 
     def __init__(self, in_features: int, out_features: int, *, omega0: float = 30.0, first: bool = False):
