@@ -276,7 +276,10 @@ def cmd_map(args: argparse.Namespace) -> int:
     pair = map_surfaces(src, tgt, kps, kpt, cfg, seed=args.seed, heldout=held)
     pair.meta["command"] = args.command_line
     pair.save(args.output)
-    doc = {"output": args.output, **pair.meta["metrics"], "total_seconds": round(time.perf_counter() - t0, 3)}
+    doc = {"output": args.output, **pair.meta["metrics"], "warnings": pair.meta["warnings"],
+           "total_seconds": round(time.perf_counter() - t0, 3)}
+    for w in pair.meta["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
     if not args.no_preview:
         from ..viz.maps import render_pair
 
@@ -346,55 +349,13 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """prepare → fit → parametrize on the embedded spot mesh, each stage timed."""
-    from ..data import data_path
-    from ..maps import evaluate_map, fit_surface_map, preset
-    from ..maps.parametrize import ParametrizeConfig, parametrize
-    from ..preparation import prepare
+    """prepare → fit → parametrize → map → transfer on the embedded spot mesh; DIR/report.html (neuralatlas.demo)."""
+    from ..demo import demo_preset, demo_text, run_demo
 
-    out = Path(args.output)
-    budget = 10.0 if args.quick else 30.0
-    stages = {}
-    t = time.perf_counter()
-    surf = prepare(data_path("spot"), command=args.command_line)
-    surf.save(out / "spot.prep.npz")
-    _write_preview(surf, out / "spot.prep.png")
-    stages["prepare"] = round(time.perf_counter() - t, 2)
-    t = time.perf_counter()
-    phi = fit_surface_map(surf, preset("fast", budget_s=budget), progress=not args.json)
-    phi.meta["metrics"] = evaluate_map(phi)
-    phi.save(out / "spot.map.npz")
-    _error_png(phi, out / "spot.map.npz")
-    stages["fit"] = round(time.perf_counter() - t, 2)
-    t = time.perf_counter()
-    par = parametrize(phi, ParametrizeConfig(budget_s=budget))
-    par.save(out / "spot.param.npz")
-    stages["parametrize"] = round(time.perf_counter() - t, 2)
-    m, p = phi.meta["metrics"], par.meta["metrics"]
-    doc = {"output": str(out), "stages_seconds": stages,
-           "prepare": {k: surf.meta["summary"][k] for k in ("vertices", "faces", "genus", "uv_flipped_triangles",
-                                                            "uv_sym_dirichlet_mean")},
-           "fit": {k: m[k] for k in ("mean_error_rel", "normal_error_deg_mean", "chamfer_rel", "bytes")},
-           "parametrize": {"d_iso_mean": p["d_iso_mean"], "flipped_triangles": p["flipped_triangles"],
-                           "slim_free_d_iso_mean": p["slim_free"]["d_iso_mean"], "input_d_iso_mean": p["input"]["d_iso_mean"]},
-           "files": sorted(str(f.name) for f in out.iterdir() if not f.name.startswith("."))}
-    _report(args, doc, _demo_text)
+    res = run_demo(args.output, demo_preset("quick" if args.quick else "full"), progress=not args.json,
+                   command=args.command_line)
+    _report(args, res.to_dict(), demo_text)
     return 0
-
-
-def _demo_text(d: dict) -> str:
-    f, p, r = d["fit"], d["parametrize"], d["prepare"]
-    st = d["stages_seconds"]
-    return "\n".join([
-        f"demo on the embedded spot mesh → {d['output']}",
-        f"  prepare      {st['prepare']:6.1f} s  {r['vertices']} vertices, genus {r['genus']}, "
-        f"{r['uv_flipped_triangles']} flips, sym. Dirichlet mean {r['uv_sym_dirichlet_mean']:.3f}",
-        f"  fit          {st['fit']:6.1f} s  mean error {f['mean_error_rel']:.1e} of the diagonal, "
-        f"normals {f['normal_error_deg_mean']:.2f}°, {f['bytes']} bytes",
-        f"  parametrize  {st['parametrize']:6.1f} s  D_iso mean {p['d_iso_mean']:.3f} (SLIM free {p['slim_free_d_iso_mean']:.3f}, "
-        f"input {p['input_d_iso_mean']:.3f}), {p['flipped_triangles']} flips",
-        "  files        " + ", ".join(d["files"]),
-    ])
 
 
 def _report(args, doc: dict, text: Callable[[dict], str]) -> None:
@@ -509,9 +470,11 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=cmd_transfer)
 
-    sd = sub.add_parser("demo", parents=[common], help="prepare → fit → parametrize on the embedded spot mesh")
+    sd = sub.add_parser("demo", parents=[common], help="the whole pipeline on the embedded spot mesh → DIR/report.html",
+                        description="prepare → fit → parametrize → surface-to-surface map (with keypoints) onto a "
+                                    "deformed spot → texture transfer, then a self-contained DIR/report.html.")
     sd.add_argument("-o", "--output", default="out/demo", help="output folder (default out/demo)")
-    sd.add_argument("--quick", action="store_true", help="shorter budgets (10 s per stage instead of 30 s)")
+    sd.add_argument("--quick", action="store_true", help="short budgets (about 2 minutes instead of 10)")
     sd.add_argument("--json", action="store_true")
     sd.set_defaults(func=cmd_demo)
     __import__("neuralatlas.cli.atlas", fromlist=["register"]).register(sub, common)  # atlas, atlas-eval

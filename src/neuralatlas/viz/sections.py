@@ -94,7 +94,7 @@ def _history_figure(history: list, keys: list[tuple[str, str]], title: str, *, l
     for key, label in keys:
         y = np.array([h.get(key, np.nan) for h in history], dtype=float)
         ok = np.isfinite(y) & ((y > 0) if log else True)
-        if ok.sum() >= 1:
+        if ok.sum() >= 2:
             ax.plot(x[ok], y[ok], marker="o", ms=2.5, lw=1.4, label=label)
             drawn += 1
     if not drawn:
