@@ -264,3 +264,18 @@ def test_composition_and_common_domain_map_match_finite_differences():
     # f maps φ's tangent vectors to ψ∘h's: J_f J_φ = J_{ψ∘h}
     _, Jphi = phi.forward_with_jacobian(p)
     assert torch.allclose(Jf @ Jphi, J, atol=1e-9)
+
+
+def test_inconsistent_keypoints_flags_only_pairs_the_cuts_separate():
+    from neuralatlas.maps.pair import inconsistent_keypoints
+
+    rng = np.random.default_rng(0)
+    P = rng.uniform(-0.5, 0.5, (6, 2))
+    t = 0.4
+    R = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+    Q = P @ R.T + rng.normal(0, 0.01, P.shape)        # consistent up to a rotation and noise
+    assert inconsistent_keypoints(P, Q) == []
+    Q[3] = -Q[3] * 1.5                                 # one keypoint on the other side of the disk
+    w = inconsistent_keypoints(P, Q)
+    assert len(w) == 1 and "constraint 3 " in w[0] and "--cut-through" in w[0]
+    assert inconsistent_keypoints(np.zeros((0, 2)), np.zeros((0, 2))) == []

@@ -8,6 +8,7 @@ An analytic target is stored by name.
 """
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -22,9 +23,11 @@ from ..io.npzfile import read_npz, write_npz
 from .analytic import AnalyticSurface, analytic_target
 from .planar import PlanarMapConfig, ResidualPlanarMap
 from .surface_map import NeuralSurfaceMap
-from .surface_to_surface import CompositeMap, PairConfig, evaluate_pair, optimize_pair
+from .surface_to_surface import CompositeMap, PairConfig, evaluate_pair, fit_rotation, optimize_pair
 
-__all__ = ["SurfacePair", "landmark_constraints", "map_surfaces", "KIND"]
+__all__ = ["SurfacePair", "landmark_constraints", "inconsistent_keypoints", "map_surfaces", "KIND"]
+
+logger = logging.getLogger(__name__)
 
 KIND = "surface_map_pair"
 
@@ -205,6 +208,22 @@ class SurfacePair:
         return cls(src, tgt, CompositeMap(h, arrays["R"]), arrays["P"], arrays["Q"], m)
 
 
+def inconsistent_keypoints(P: np.ndarray, Q: np.ndarray, *, threshold: float = 0.5) -> list[str]:
+    """Warnings for interior keypoint pairs that the two cuts place far apart in Ω.
+
+    ``P``, ``Q``: (K, 2) interior keypoint pre-images in Ω_S and Ω_T. After the best
+    rotation R, a pair with |R Pᵢ − Qᵢ| > ``threshold`` (Ω has radius 1) almost always
+    means that the cut paths pass the keypoint on different sides on the two shapes,
+    so no continuous h can match it: cut through that keypoint too.
+    """
+    if len(P) == 0:
+        return []
+    R = fit_rotation(P, Q)
+    d = np.linalg.norm(P @ R.T - Q, axis=1)
+    return [f"keypoint constraint {i} lies {d[i]:.2f} apart in the two disks (radius 1): the cuts probably "
+            f"pass it on different sides; add it to --cut-through" for i in np.flatnonzero(d > threshold)]
+
+
 def _bary2d(tri: np.ndarray, q: np.ndarray) -> np.ndarray:
     a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
     v0, v1, v2 = b - a, c - a, q - a
@@ -250,6 +269,9 @@ def map_surfaces(src: NeuralSurfaceMap, tgt, kp_src: Optional[Keypoints], kp_tgt
         Qs.append(ut[keep])
         Pk, Qk_xyz = us, tgt.surface.evaluate_uv(ut).points
     P, Q = np.concatenate(Ps), np.concatenate(Qs)
+    warnings = inconsistent_keypoints(P[Ls.shape[0]:], Q[Ls.shape[0]:])
+    for w in warnings:
+        logger.warning(w)
     H, info = optimize_pair(src, tgt, P, Q, cfg, seed=seed, callback=callback)
     ho = None
     if heldout is not None:
@@ -263,6 +285,6 @@ def map_surfaces(src: NeuralSurfaceMap, tgt, kp_src: Optional[Keypoints], kp_tgt
     proxy = evaluate_pair(proxy_H, src, tgt, Pk, Qk_xyz, heldout=ho)
     metrics = {**ours, "seconds": info["seconds"], "iterations": info["iterations"], "proxy": proxy,
                "eval_seconds": round(time.perf_counter() - t0, 3)}
-    meta = {"config": asdict(cfg), "seed": seed, "metrics": metrics, "history": info["history"],
+    meta = {"config": asdict(cfg), "seed": seed, "metrics": metrics, "warnings": warnings, "history": info["history"],
             "rotation": info["rotation"], "keypoints": {"constraints": int(P.shape[0]), "landmarks": int(Ls.shape[0])}}
     return SurfacePair(src, tgt, H, P, Q, meta)
