@@ -51,9 +51,9 @@ def test_siren_hidden_init_keeps_activation_statistics():
                 assert abs(float((h ** 2).mean()) - (1 - math.exp(-2 * v)) / 2) < 0.02
                 v = 1 - math.exp(-2 * v)
     assert abs(v - 0.797) < 0.01
-    w = SirenLayer(64, 64, omega0=30.0).linear.weight
+    w = SirenLayer(64, 64, omega0=30.0).linear.weight.detach()
     assert float(w.abs().max()) <= math.sqrt(6 / 64) / 30 + 1e-7
-    first = SirenLayer(3, 64, first=True).linear.weight
+    first = SirenLayer(3, 64, first=True).linear.weight.detach()
     assert float(first.abs().max()) <= 1 / 3 + 1e-7
 
 

@@ -63,6 +63,8 @@ def cmd_implicit(args: argparse.Namespace) -> int:
         overrides["steps"] = args.steps
     if args.no_baselines:
         overrides["baselines"] = False
+    if args.points is not None:
+        overrides["sdf_points"] = overrides["uv_points"] = args.points
     cfg = preset(args.preset, **overrides)
     t0 = time.perf_counter()
     surf = fit_implicit(args.mesh, cfg, texture=args.texture, atlas=args.atlas, seed=args.seed,
@@ -161,6 +163,7 @@ def register(sub, common) -> None:
     si.add_argument("--preset", choices=["fast", "paper"], default="fast")
     si.add_argument("--budget", type=float, help="seconds for sampling and all fits (fast: 90, paper: 1800)")
     si.add_argument("--steps", type=int, help="exact steps per network (reproducible; overrides --budget)")
+    si.add_argument("--points", type=int, help="training samples per network (fast: 150000, paper: 10^6)")
     si.add_argument("--atlas", choices=["auto", "file", "xatlas"], default="auto",
                     help="UV atlas: the file's, else xatlas (auto); or force one")
     si.add_argument("--no-baselines", action="store_true", help="skip OverfitColor and the single UV net")
