@@ -169,3 +169,15 @@ def test_cli_implicit_json(tmp_path, capsys):
     assert main(["implicit", str(disk), "-o", str(out)]) == 2
     err = capsys.readouterr().err
     assert "inside/outside" in err and len(err.strip().splitlines()) == 1
+
+
+def test_report_sections(fitted, tmp_path):
+    from neuralatlas.implicit.report import add_implicit_surface_sections
+    from neuralatlas.viz.report import Report
+
+    surf, _, _ = fitted
+    rep = Report("implicit")
+    add_implicit_surface_sections(rep, surf, size=(32, 32), views=((0.0, 0.0),), mesh_resolution=24)
+    html = rep.write(tmp_path).read_text()
+    for h in ("ours against the baselines", "Geometry and size", "Renders from azimuth 0", "overfit_color"):
+        assert h in html

@@ -53,6 +53,16 @@ def _round(d):
     return d
 
 
+def _write_report(surf, args):
+    from ..implicit.report import add_implicit_surface_sections
+    from ..viz.report import Report
+
+    rep = Report(f"neuralatlas {args.command}: {Path(args.output).name}", command=args.command_line,
+                 parameters={k: v for k, v in vars(args).items() if k not in ("func", "command_line")})
+    add_implicit_surface_sections(rep, surf)
+    return rep.write(args.report)
+
+
 def cmd_implicit(args: argparse.Namespace) -> int:
     from ..implicit import fit_implicit, preset, render
 
@@ -95,6 +105,8 @@ def cmd_implicit(args: argparse.Namespace) -> int:
         doc["preview"] = str(png)
     if args.export_obj:
         doc["mesh"] = str(surf.export_obj(args.export_obj))
+    if args.report:
+        doc["report"] = str(_write_report(surf, args))
     doc = _round(doc)
     b = doc["baselines"]
     text = "\n".join([
@@ -143,9 +155,12 @@ def cmd_prune(args: argparse.Namespace) -> int:
                                   progress=None if args.json else (lambda s: print(f"  {s}", flush=True)))
     out = Path(args.output)
     pruned.save(out)
+    report = _write_report(pruned, args) if args.report else None
     doc = _round({"output": str(out), "amount": args.amount, "sparsity": pruned.sparsity(),
                   "bytes": pruned.bytes(), "bytes_sparse": pruned.bytes(sparse=True), "file_bytes": out.stat().st_size,
                   "rounds": rows, "seconds": round(time.perf_counter() - t0, 3), "load_average": _loadavg()})
+    if report is not None:
+        doc["report"] = str(report)
     _out(doc, args, f"pruned {out}: {100 * doc['sparsity']:.0f}% of the weights are zero, "
                     f"{doc['bytes_sparse']} bytes sparse; chart accuracy {rows[-1]['chart_accuracy']:.3f}, "
                     f"uv MAE {rows[-1]['uv_mae']:.4f} (before: {rows[0]['chart_accuracy']:.3f}, {rows[0]['uv_mae']:.4f})")
@@ -172,6 +187,7 @@ def register(sub, common) -> None:
     si.add_argument("--view", type=float, nargs=2, default=[30.0, 15.0], metavar=("AZ", "EL"),
                     help="preview camera azimuth and elevation in degrees")
     si.add_argument("--export-obj", help="also write the marching-cubes mesh with predicted UVs (OBJ+MTL+PNG)")
+    si.add_argument("--report", metavar="DIR", help="also write DIR/report.html (renders, baselines, sizes)")
     si.add_argument("--no-preview", action="store_true")
     si.add_argument("--json", action="store_true")
     si.set_defaults(func=cmd_implicit)
@@ -184,7 +200,8 @@ def register(sub, common) -> None:
     sr.add_argument("--view", type=float, nargs=2, default=[30.0, 15.0], metavar=("AZ", "EL"))
     sr.add_argument("--size", type=int, nargs=2, default=[512, 512], metavar=("W", "H"))
     sr.add_argument("--mode", choices=["ours", "overfit_color", "single_uv", "normals", "shape"], default="ours")
-    sr.add_argument("--threads", type=int, default=0, help="torch threads (default 0 = torch's default)")
+    sr.add_argument("--threads", type=int, default=1,
+                    help="torch threads (default 1: fastest on a busy CPU; 0 = torch's default)")
     sr.add_argument("--json", action="store_true")
     sr.set_defaults(func=cmd_render)
 
@@ -198,5 +215,6 @@ def register(sub, common) -> None:
     sp.add_argument("--mesh", help="the input mesh (default: the path recorded in OUT)")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--threads", type=int, default=1)
+    sp.add_argument("--report", metavar="DIR", help="also write DIR/report.html with the per-round table")
     sp.add_argument("--json", action="store_true")
     sp.set_defaults(func=cmd_prune)
