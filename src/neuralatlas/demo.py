@@ -45,6 +45,8 @@ class DemoConfig:
     map_steps: Optional[int] = None
     map_preset: str = "fast"
     eval_samples: int = 100_000         # samples of the fit evaluation
+    eval_resolution: int = 256          # export resolution of the fit evaluation's Chamfer distance
+    slim_iterations: int = 100          # SLIM (free boundary) baseline of the parameterisation
     keypoints: int = 10                 # farthest-point vertex ids: 4 cut through, the rest constraints …
     heldout: int = 2                    # … except the last ``heldout``, used only to measure the error
     deformation: float = 0.12           # amplitude of the sine displacements (of the largest extent)
@@ -300,7 +302,8 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
             maps = []
             for surf, name in ((surf_s, "spot"), (surf_t, "spot_deformed")):
                 phi = fit_surface_map(surf, preset("fast", **over), seed=cfg.seed, progress=progress)
-                phi.meta["metrics"] = evaluate_map(phi, samples=cfg.eval_samples, chamfer_samples=cfg.eval_samples)
+                phi.meta["metrics"] = evaluate_map(phi, samples=cfg.eval_samples, chamfer_samples=cfg.eval_samples,
+                                                   resolution=cfg.eval_resolution)
                 phi.meta["command"] = command
                 phi.save(out / f"{name}.map.npz")
                 maps.append(phi)
@@ -311,7 +314,7 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
         # -- parametrize ----------------------------------------------------------
         def param():
             pc = ParametrizeConfig(budget_s=cfg.parametrize_budget_s, steps=cfg.parametrize_steps)
-            par = parametrize(phi_s, pc, seed=cfg.seed, progress=progress)
+            par = parametrize(phi_s, pc, seed=cfg.seed, slim_iterations=cfg.slim_iterations, progress=progress)
             par.meta["command"] = command
             par.save(out / "spot.param.npz")
             return par

@@ -1,0 +1,117 @@
+"""The end-to-end demo: the deformed second shape, keypoints, the files it writes and the report."""
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from demo_run import demo_run
+from neuralatlas.demo import DemoConfig, deformed_copy, demo_preset, farthest_point_indices
+from neuralatlas.errors import NeuralAtlasError
+
+EXPECTED_FILES = {
+    "spot_deformed.obj", "spot_deformed_texture.png", "keypoints.txt", "heldout.txt",
+    "spot.prep.npz", "spot_deformed.prep.npz", "spot.map.npz", "spot_deformed.map.npz", "spot.param.npz",
+    "spot_to_deformed.pair.npz", "spot_transferred.obj", "spot_transferred.mtl", "spot_transferred.png",
+    "spot_transferred.glb", "report.html",
+}
+
+
+def test_deformation_is_an_orientation_preserving_diffeomorphism():
+    rng = np.random.default_rng(0)
+    V = rng.uniform(-1, 1, (400, 3)) * np.array([0.5, 0.8, 0.3])
+    corners = np.array(np.meshgrid([-2, 2], [-2, 2], [-2, 2])).reshape(3, -1).T  # fix the bounding box
+    a, h = 0.2, 1e-6  # the largest amplitude the config allows
+    base = deformed_copy(np.r_[corners, V], a)[8:]
+    J = np.stack([(deformed_copy(np.r_[corners, V + h * e], a)[8:] - base) / h for e in np.eye(3)], axis=2)
+    det = np.linalg.det(J)  # the docstring's bound: det J >= 1.2 * 0.9 * 1.05 - (1.5 pi a)^3
+    assert det.min() >= 1.134 - (1.5 * np.pi * a) ** 3 - 1e-4
+    assert det.max() <= 1.134 + (1.5 * np.pi * a) ** 3 + 1e-4
+    # not a rigid motion or a similarity: distance ratios vary by more than 5 %
+    W = deformed_copy(V, 0.12)
+    r = np.linalg.norm(W[:200] - W[200:], axis=1) / np.linalg.norm(V[:200] - V[200:], axis=1)
+    assert r.max() / r.min() > 1.05
+    # amplitude 0 leaves the anisotropic stretch about the bounding-box centre
+    c = 0.5 * (V.min(0) + V.max(0))
+    np.testing.assert_allclose(deformed_copy(V, 0.0) - c, (V - c) * [1.2, 0.9, 1.05], atol=1e-12)
+
+
+def test_farthest_points_match_a_brute_force_reference():
+    rng = np.random.default_rng(1)
+    V = rng.normal(size=(300, 3))
+    ids = farthest_point_indices(V, 7)
+    ref = [int(np.argmax(V[:, 1]))]
+    for _ in range(6):
+        d = np.min([np.linalg.norm(V - V[i], axis=1) for i in ref], axis=0)
+        ref.append(int(np.argmax(d)))
+    assert ids.tolist() == ref
+    assert len(set(ids.tolist())) == 7
+    with pytest.raises(NeuralAtlasError):
+        farthest_point_indices(V, 0)
+
+
+@pytest.mark.parametrize("bad", [dict(keypoints=5, heldout=2), dict(deformation=0.5)])
+def test_bad_demo_configs_are_refused(bad):
+    with pytest.raises(NeuralAtlasError):
+        DemoConfig(**bad)
+
+
+def test_demo_presets():
+    q, f = demo_preset("quick"), demo_preset("full")
+    assert q.fit_budget_s < f.fit_budget_s and q.map_budget_s < f.map_budget_s
+    with pytest.raises(NeuralAtlasError, match="unknown preset"):
+        demo_preset("quik")
+    with pytest.raises(NeuralAtlasError, match="unknown demo options"):
+        demo_preset("quick", fit_budget=3)
+
+
+@pytest.mark.slow
+def test_demo_writes_its_files_and_a_report():
+    res, cfg = demo_run()
+    assert EXPECTED_FILES <= set(res.files)
+    assert res.report == res.output / "report.html"
+    for stage in ("shapes", "prepare", "fit", "parametrize", "map", "transfer", "report", "total"):
+        assert res.stages[stage] >= 0
+    assert res.stages["total"] >= sum(v for k, v in res.stages.items() if k != "total") - 0.5
+    page = res.report.read_text()
+    for heading in ("error against the true correspondence", "Prepared surface: spot", "Neural surface map: spot",
+                    "Neural parameterisation: spot", "Surface-to-surface map: spot → spot_deformed"):
+        assert heading in page
+    assert page.count('class="na-3d"') >= 5
+    gt = res.figures["map"]["true_error_mean_rel"]
+    assert np.isfinite(gt) and 0 <= gt < 0.5
+
+
+@pytest.mark.slow
+def test_demo_second_shape_keeps_vertex_order_uvs_and_texture():
+    from neuralatlas.data import data_path
+    from neuralatlas.geometry.io import read_mesh
+
+    res, cfg = demo_run()
+    a = read_mesh(data_path("spot"))
+    b = read_mesh(res.output / "spot_deformed.obj")
+    np.testing.assert_array_equal(a.F, b.F)
+    np.testing.assert_allclose(b.V, deformed_copy(a.V, cfg.deformation), atol=1e-5 * np.ptp(a.V))
+    assert b.texture is not None  # found as spot_deformed_texture.png next to it
+    kp = np.loadtxt(res.output / "keypoints.txt", dtype=int)
+    held = np.loadtxt(res.output / "heldout.txt", dtype=int)
+    assert len(kp) == cfg.keypoints - cfg.heldout and len(held) == cfg.heldout
+    assert not set(kp) & set(held)
+
+
+@pytest.mark.slow
+def test_demo_exports_open_in_other_tools():
+    import trimesh
+
+    res, _ = demo_run()
+    out = res.output
+    obj = (out / "spot_transferred.obj").read_text()
+    assert "mtllib spot_transferred.mtl" in obj
+    assert "map_Kd spot_transferred.png" in (out / "spot_transferred.mtl").read_text()
+    n_v = len(re.findall(r"^v ", obj, re.M))
+    glb = trimesh.load(out / "spot_transferred.glb", force="mesh", process=False)
+    assert len(glb.vertices) >= n_v - 1 and len(glb.faces) == len(re.findall(r"^f ", obj, re.M))
+    img = glb.visual.material.baseColorTexture
+    assert img is not None and img.size[0] > 16
+    assert glb.visual.uv is not None and len(glb.visual.uv) == len(glb.vertices)
