@@ -12,7 +12,7 @@ distribution P and mapped with φ̃ (points and normals from the Jacobian), and
   and ``emd_sqrt`` (mean distance of the assignment minimising distances);
 * normal distances under both associations (spatial nearest neighbours, and
   the EMD assignment): mean ‖α n_x − α n_y‖ of oriented normals scaled by
-  α = 0.01, as they enter the 6D loss (unit-normal distances are in
+  the paper's α = 0.01 (:data:`PAPER_ALPHA`), as they enter its 6D loss (unit-normal distances are in
   ``per_shape`` too);
 * correspondence L2 over keypoints (SHREC'07 ``.vts``): for every ordered pair
   (i, j), ``q = φ̃_j(ψ_i(p))`` against j's keypoint, mean ‖q − q_gt‖ over
@@ -44,6 +44,8 @@ __all__ = ["PAPER_SHREC", "HEADLINE", "point_set_metrics", "emd_assignment", "ev
            "read_atlas_keypoints", "UNITS"]
 
 UNITS = 100.0  # values are reported ×10⁻², i.e. multiplied by 100
+#: normals are reported scaled by the paper's α, whatever α an atlas was trained with
+PAPER_ALPHA = 0.01
 #: Table 1, row 11 (full method), SHREC columns, ×10⁻²
 PAPER_SHREC = {"chamfer": 2.3, "emd": 5.9, "normal_chamfer": 0.2, "normal_emd": 0.4, "correspondence_l2": 0.8}
 #: which variant the headline keys report (see the module docstring for the reasoning)
@@ -127,9 +129,9 @@ def evaluate_atlas(atlas, *, points: int = 2000, keypoints: Optional[Sequence[st
     for i, sh in enumerate(atlas.shapes):
         _, _, X, NX = atlas.sample(i, points, seed=seed + 1000 * i)
         Y, NY = sh.sample(points, rng)
-        m = point_set_metrics(X, NX, Y, NY, alpha=atlas.alpha, emd=emd)
+        m = point_set_metrics(X, NX, Y, NY, alpha=PAPER_ALPHA, emd=emd)
         Y2, NY2 = sh.sample(points, rng)
-        fl = point_set_metrics(Y2, NY2, Y, NY, alpha=atlas.alpha, emd=emd)
+        fl = point_set_metrics(Y2, NY2, Y, NY, alpha=PAPER_ALPHA, emd=emd)
         row = {"shape": sh.name, **{k: v if "unit" in k else UNITS * v for k, v in m.items()}}
         row["floor"] = {k: UNITS * v for k, v in fl.items() if "unit" not in k}
         per_shape.append(row)

@@ -28,6 +28,8 @@ _MAX_CLOUD = 200_000
 class SurfaceAtlas:
     """Domain, φ_i, ψ_i for ``n_shapes`` shapes. Coordinates: normalised unless a method says input."""
 
+    KIND = KIND
+
     def __init__(self, model: AtlasModel, config: dict, shapes: Sequence[Shape], *, history=None, train=None,
                  command: str = "", meta: Optional[dict] = None):
         self.model = model.eval()
