@@ -236,3 +236,55 @@ def test_viewer_bundle_patches_apply():
     js = report_mod._viewer_script()
     assert "window.__naContext()" in js and "window.__naContextName" in js
     assert "</script" not in js
+
+
+# ----------------------------------------------------------------------------
+# sections and the command line
+# ----------------------------------------------------------------------------
+def test_unknown_result_kinds_are_refused(tmp_path, capsys):
+    from neuralatlas.cli.main import main
+    from neuralatlas.io.npzfile import write_npz
+    from neuralatlas.viz.sections import add_result_sections
+
+    with pytest.raises(ReportError, match="no report sections for results of kind"):
+        add_result_sections(Report("t"), object())
+    odd = write_npz(tmp_path / "odd.npz", kind="something_else", version=1, arrays={}, descriptions={}, meta={})
+    assert main(["report", str(odd), "-o", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert "no report for files of kind 'something_else'" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "r" / "report.html").exists()
+
+
+def test_prepare_report_option_writes_the_page(tmp_path):
+    from meshes import grid_disk, write_obj
+    from neuralatlas.cli.main import main
+
+    V, F = grid_disk(10)
+    obj = tmp_path / "disk.obj"
+    write_obj(obj, np.c_[V, 0.2 * V[:, 0] ** 2] if V.shape[1] == 2 else V, F)
+    assert main(["prepare", str(obj), "-o", str(tmp_path / "disk.npz"), "--no-preview", "--json",
+                 "--report", str(tmp_path / "rep")]) == 0
+    page = (tmp_path / "rep" / "report.html").read_text()
+    assert "Prepared surface: disk.obj" in page and "parameterisation quality" in page
+    assert "neuralatlas prepare" in page  # the command that made it
+    assert page.count('class="na-3d"') == 1  # no texture: the checkerboard view only
+    assert len(_img_payloads(page)) == 2  # the preview and the histogram
+
+
+@pytest.mark.slow
+def test_report_command_on_the_demo_results(tmp_path, capsys):
+    from demo_run import demo_run
+    from neuralatlas.cli.main import main
+
+    res, _ = demo_run()
+    files = [res.output / n for n in ("spot.param.npz", "spot.map.npz", "spot_to_deformed.pair.npz")]
+    assert main(["report", *map(str, files), "-o", str(tmp_path), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    page = Path(doc["output"]).read_text()
+    for h in ("Neural parameterisation: spot", "Neural surface map: spot", "Surface-to-surface map: spot"):
+        assert h in page
+    assert "checkerboard through h" in page  # the parameterisation found its map among the files
+    assert "SLIM, free boundary" in page and "proxy (H = rotation)" in page  # baselines side by side
+    # alone, a parameterisation says how to get its pictures
+    assert main(["report", str(files[0]), "-o", str(tmp_path / "alone")]) == 0
+    assert "give its map file too" in (tmp_path / "alone" / "report.html").read_text()

@@ -286,7 +286,8 @@ def _frame_camera(pl, V: np.ndarray, F: np.ndarray) -> None:
         _, position, focal, up = _cameras(V, F, np.zeros((0, 2), dtype=np.int64), 640 / 480)[0]
         cam = pl.camera
         cam.focal_point, cam.position, cam.up = tuple(focal), tuple(position), tuple(up)
-        pl.renderer.reset_camera_clipping_range()
+        pl.reset_camera()  # keeps the direction, fits the bounding sphere (the page's aspect is not known)
+        cam.zoom(1.4)
     except Exception:  # pragma: no cover - a degenerate mesh: fall back to pyvista's default view
         pl.view_isometric()
         pl.reset_camera()
@@ -308,6 +309,7 @@ def _scene_zip(V: np.ndarray, F: np.ndarray, *, scalars: np.ndarray | None, uv: 
     from .preview import _prefer_egl_without_display
 
     info: dict = {}
+    V = np.asarray(V, dtype=np.float32)  # half the bytes of float64; plenty for a view
     mesh = pv.PolyData(V, np.c_[np.full(F.shape[0], 3), F].ravel())
     kwargs: dict = dict(smooth_shading=True, ambient=0.2, diffuse=0.85, specular=0.1)
     if rgb is not None:
@@ -328,9 +330,9 @@ def _scene_zip(V: np.ndarray, F: np.ndarray, *, scalars: np.ndarray | None, uv: 
         # vtk.js' offline viewer mis-frames textured actors; bake the texture into vertex colours
         # on a finer copy of the mesh instead (the view only needs to look right).
         V2, F2, uv2 = V, F, np.asarray(uv, dtype=np.float64)
-        while len(F2) < 60_000:
+        while len(F2) < 20_000:
             V2, F2, uv2 = _midpoint_subdivide(V2, F2, uv2)
-        mesh = pv.PolyData(V2, np.c_[np.full(F2.shape[0], 3), F2].ravel())
+        mesh = pv.PolyData(V2.astype(np.float32), np.c_[np.full(F2.shape[0], 3), F2].ravel())
         mesh.point_data["rgb"] = _sample_texture(texture, uv2)
         kwargs.update(scalars="rgb", rgb=True)
     else:
