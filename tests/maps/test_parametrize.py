@@ -74,3 +74,19 @@ def test_save_load_and_cli(flat_phi, tmp_path):
     with torch.no_grad():
         uv = res.h(torch.as_tensor(flat_phi.surface.UV, dtype=torch.float32)).double().numpy()
     assert np.allclose(uv, res.UV, atol=1e-6)
+
+
+def test_pl_fold_barrier_closed_forms():
+    """0 for maps that keep every triangle's orientation; F·e for a reflection (det = −1)."""
+    import math
+
+    import torch
+
+    from neuralatlas.maps.parametrize import pl_fold_barrier
+
+    V, F = grid_disk(8)
+    UV = V[:, :2]
+    b = pl_fold_barrier(UV, F)
+    assert float(b(lambda u: 2.0 * u + 0.3)) == 0.0
+    mirror = torch.tensor([[-1.0, 0.0], [0.0, 1.0]])
+    assert math.isclose(float(b(lambda u: u @ mirror)), len(F) * math.e, rel_tol=1e-5)

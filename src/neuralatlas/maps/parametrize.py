@@ -36,7 +36,7 @@ from .planar import PlanarMapConfig, ResidualPlanarMap
 from .schedule import StepBudget, finite_gradients
 from .surface_map import NeuralSurfaceMap
 
-__all__ = ["ParametrizeConfig", "parametrize", "regular_points", "NeuralParameterization", "distortion_terms", "mesh_uv_metrics",
+__all__ = ["ParametrizeConfig", "parametrize", "regular_points", "pl_fold_barrier", "NeuralParameterization", "distortion_terms", "mesh_uv_metrics",
            "slim_free_boundary"]
 
 logger = logging.getLogger(__name__)
@@ -59,6 +59,10 @@ class ParametrizeConfig:
     fold_weight: float = 1e2          # λ_inv of Eq. 6
     boundary_weight: float = 1e3      # λ_B for circle/square boundaries
     eps: float = 0.01                 # ε of Eq. 2
+    # The result is judged as the PL map uv = h(uv_prepared) of the mesh; Eq. 6 on random
+    # samples leaves 1-2 thin triangles flipped on cow. This adds Eq. 6 on the mesh's own
+    # triangles (summed), a constraint only: the objective stays the distortion through φ.
+    mesh_fold_weight: float = 1e2
     network: dict = None              # PlanarMapConfig fields
 
     def __post_init__(self):
@@ -88,6 +92,26 @@ def distortion_terms(h, phi, p: torch.Tensor, *, energy: str = "iso", eps: float
     D = symmetric_dirichlet(M, eps=eps) if energy == "iso" else conformal_energy(M)
     D = torch.where(valid, D.clamp(max=1e6), torch.zeros_like(D))
     return D, fold_barrier(Jh), hp
+
+
+def pl_fold_barrier(UV: np.ndarray, F: np.ndarray, *, dtype=torch.float32, device=None):
+    """Eq. 6 on the triangles of a mesh: a function ``h ↦ Σ_f barrier(det J_f)``.
+
+    ``UV``: #V by 2 bijective mesh parameterisation, ``F``: #F by 3. ``J_f`` is the
+    Jacobian of the piecewise-linear map uv ↦ h(uv) on triangle f (area ratio
+    det J_f, positive unless h flips f); the sum is 0 while no triangle flips.
+    """
+    U = torch.as_tensor(UV, dtype=dtype, device=device)
+    Ft = torch.as_tensor(np.asarray(F, dtype=np.int64), device=device)
+    E = torch.stack([U[Ft[:, 1]] - U[Ft[:, 0]], U[Ft[:, 2]] - U[Ft[:, 0]]], dim=2)   # (F, 2, 2)
+    Einv = torch.linalg.inv(E)
+
+    def barrier(h) -> torch.Tensor:
+        Y = h(U)
+        J = torch.stack([Y[Ft[:, 1]] - Y[Ft[:, 0]], Y[Ft[:, 2]] - Y[Ft[:, 0]]], dim=2) @ Einv
+        return fold_barrier(J).sum()
+
+    return barrier
 
 
 def regular_points(J: torch.Tensor, *, ratio: float = 0.02) -> torch.Tensor:
@@ -182,6 +206,7 @@ def parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = Non
     opt = torch.optim.Adam(h.parameters(), lr=cfg.lr)
     rng = np.random.default_rng(seed)
     bnd_uv = torch.as_tensor(surf.UV[surf.boundary], dtype=dt, device=dev)
+    mesh_fold = pl_fold_barrier(surf.UV, surf.F, dtype=dt, device=dev) if cfg.mesh_fold_weight > 0 else None
     t0 = time.perf_counter()
     history = []
     budget = StepBudget(steps=cfg.steps, budget_s=cfg.budget_s, final_ratio=cfg.lr_final_ratio)
@@ -193,6 +218,8 @@ def parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = Non
         p = torch.as_tensor(s.uv, dtype=dt, device=dev)
         D, G, _ = distortion_terms(h, phi, p, energy=cfg.energy, eps=cfg.eps)
         loss = D.mean() + cfg.fold_weight * G.mean()
+        if mesh_fold is not None:
+            loss = loss + cfg.mesh_fold_weight * mesh_fold(h)
         if cfg.boundary != "free":
             t = torch.rand(256, 1, dtype=dt, device=dev)
             k = torch.randint(0, bnd_uv.shape[0], (256,), device=dev)
