@@ -1,13 +1,14 @@
 """The end-to-end demo: the deformed second shape, keypoints, the files it writes and the report."""
 from __future__ import annotations
 
+import json
 import re
 
 import numpy as np
 import pytest
 
 from demo_run import demo_run
-from neuralatlas.demo import DemoConfig, deformed_copy, demo_preset, farthest_point_indices
+from neuralatlas.demo import DemoConfig, deformed_copy, demo_preset, demo_text, farthest_point_indices
 from neuralatlas.errors import NeuralAtlasError
 
 EXPECTED_FILES = {
@@ -81,6 +82,10 @@ def test_demo_writes_its_files_and_a_report():
     assert page.count('class="na-3d"') >= 5
     gt = res.figures["map"]["true_error_mean_rel"]
     assert np.isfinite(gt) and 0 <= gt < 0.5
+    doc = json.loads(json.dumps(res.to_dict()))  # what `neuralatlas demo --json` prints
+    assert doc["report"].endswith("report.html") and set(doc["stages_seconds"]) >= {"fit", "map", "total"}
+    text = demo_text(doc)
+    assert "error against the true correspondence" in text and str(res.report) in text
 
 
 @pytest.mark.slow

@@ -44,6 +44,7 @@ class DemoConfig:
     map_budget_s: float = 150.0
     map_steps: Optional[int] = None
     map_preset: str = "fast"
+    paper_baseline: bool = False        # also fit spot with the paper preset (same budget) as a baseline row
     eval_samples: int = 100_000         # samples of the fit evaluation
     eval_resolution: int = 256          # export resolution of the fit evaluation's Chamfer distance
     slim_iterations: int = 100          # SLIM (free boundary) baseline of the parameterisation
@@ -65,7 +66,7 @@ DEMO_PRESETS = {
     "quick": lambda: DemoConfig(name="quick", fit_budget_s=10.0, parametrize_budget_s=10.0, map_budget_s=20.0,
                                 eval_samples=30_000),
     # ≤ 10 minutes on 2 cores.
-    "full": lambda: DemoConfig(),
+    "full": lambda: DemoConfig(paper_baseline=True),
 }
 
 
@@ -261,7 +262,8 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
     cfg = config or demo_preset("full")
     out = Path(output)
     out.mkdir(parents=True, exist_ok=True)
-    st = _Stages(["shapes", "prepare", "fit", "parametrize", "map", "transfer", "report"], progress)
+    st = _Stages(["shapes", "prepare", "fit"] + (["baseline"] if cfg.paper_baseline else [])
+                 + ["parametrize", "map", "transfer", "report"], progress)
     t_all = time.perf_counter()
     try:
         # -- the two shapes and the keypoints ---------------------------------
@@ -310,6 +312,17 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
             return maps
 
         phi_s, phi_t = st.run("fit", fit)
+
+        def baseline():
+            over = {"budget_s": cfg.fit_budget_s, **({"steps": cfg.fit_steps} if cfg.fit_steps else {})}
+            phi = fit_surface_map(surf_s, preset("paper", **over), seed=cfg.seed, progress=progress)
+            phi.meta["metrics"] = evaluate_map(phi, samples=cfg.eval_samples, chamfer_samples=cfg.eval_samples,
+                                               resolution=cfg.eval_resolution)
+            phi.meta["command"] = command
+            phi.save(out / "spot.paper.map.npz")
+            return phi
+
+        phi_paper = st.run("baseline", baseline) if cfg.paper_baseline else None
 
         # -- parametrize ----------------------------------------------------------
         def param():
@@ -371,7 +384,8 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
                          "\n\nOpen `spot_transferred.obj` (with its `.mtl` and `.png`) or `spot_transferred.glb` in "
                          "any viewer; `neuralatlas info FILE` describes the `.npz` results.")
             add_prepared_surface_sections(rep, surf_s, name="spot")
-            add_neural_surface_map_sections(rep, phi_s, name="spot")
+            add_neural_surface_map_sections(rep, phi_s, name="spot", baselines=(
+                {"paper preset (same budget)": phi_paper} if phi_paper is not None else None))
             add_neural_parameterization_sections(rep, par, phi=phi_s, name="spot")
             add_surface_map_pair_sections(rep, pair, name="spot → spot_deformed")
             return rep.write(out)
@@ -406,6 +420,7 @@ def demo_text(d: dict) -> str:
         f"{r['uv_flipped_triangles']} flips, sym. Dirichlet mean {r['uv_sym_dirichlet_mean']:.3f}",
         f"  fit          {st['fit']:6.1f} s  mean error {f['mean_error_rel']:.1e} of the diagonal, "
         f"normals {f['normal_error_deg_mean']:.2f}°, {f['bytes']} bytes",
+        *([f"  baseline     {st['baseline']:6.1f} s  the paper preset on spot, same budget"] if "baseline" in st else []),
         f"  parametrize  {st['parametrize']:6.1f} s  D_iso mean {p['d_iso_mean']:.3f} (SLIM free "
         f"{p['slim_free_d_iso_mean']:.3f}, input {p['input_d_iso_mean']:.3f}), {p['flipped_triangles']} flips",
         f"  map          {st['map']:6.1f} s  D_iso mean {m['d_iso_mean']:.2f} (proxy {m['proxy_d_iso_mean']:.2f}), "
