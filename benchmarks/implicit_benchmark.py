@@ -124,6 +124,7 @@ def bench_normal_mapping(budget, size, faces=3000):
     from neuralatlas.implicit.uv import generate_atlas
 
     full = read_mesh(DATA / "nefertiti.obj")
+    full.V = full.V[:, [0, 2, 1]] * np.array([1.0, 1.0, -1.0])     # z-up bust → y-up, facing +z (az 0)
     V, F = decimate(full.V, full.F, faces)
     FUV = generate_atlas(V, F)
     coarse = write_textured_obj(OUT / "nefertiti_coarse.obj", V, F, FUV)
@@ -135,7 +136,7 @@ def bench_normal_mapping(budget, size, faces=3000):
     grey = np.full((4, 4, 3), 204, np.uint8)                  # the albedo render_mesh uses without a texture
     Vu = (full.V - surf.center) / surf.scale
     rows = []
-    for k, (az, el) in enumerate([(0.0, 0.0), (40.0, 10.0)]):
+    for k, (az, el) in enumerate([(0.0, 5.0), (50.0, 10.0)]):
         cam = frame_camera(azimuth=az, elevation=el, size=size)
         ref = render_mesh(Vu, full.F, None, None, cam)
         plain = render(surf, camera=cam, texture=grey)

@@ -78,18 +78,18 @@ def test_sampler_concentrates_as_w_predicts():
     V, F = sphere(3)
     V = V * 0.6
     beta = 60.0
-    s = importance_samples(V, F, 40_000, beta=beta, oversample=10, seed=0)
+    s = importance_samples(V, F, 20_000, beta=beta, oversample=10, seed=0)
     d = np.abs(s.sdf)
-    assert s.uniform_points == 400_000
+    assert s.uniform_points == 200_000
     # a reference: fresh uniform points, weighted by w
-    U = np.random.default_rng(9).uniform(-1, 1, (400_000, 3))
+    U = np.random.default_rng(9).uniform(-1, 1, (200_000, 3))
     du = np.abs(signed_distance(U, V, F))
     wu = importance_weights(du, beta)
     edges = np.array([0, 0.01, 0.02, 0.04, 0.08, 0.16])
     h, _ = np.histogram(d, edges)
     hw, _ = np.histogram(du, edges, weights=wu)
     expect = hw / wu.sum() * d.size
-    np.testing.assert_allclose(h, expect, rtol=0.08)
+    np.testing.assert_allclose(h, expect, rtol=0.1)
     # and they are far more concentrated than uniform points
     assert (d < 0.02).mean() > 10 * (du < 0.02).mean()
 

@@ -106,3 +106,45 @@ def test_bad_render_options():
         render(surf, size=(8, 8), texture=np.zeros((4, 4), np.uint8))
     with pytest.raises(NeuralAtlasError, match="color"):
         render(surf, size=(8, 8), mode="overfit_color")
+
+
+@pytest.mark.parametrize("ts,expect", [((0.6, 0.0, 0.8), (0.6, 0.0, 0.8)), ((0.0, 0.6, 0.8), (0.0, 0.6, 0.8))])
+def test_normal_map_tilts_along_the_uv_directions(ts, expect):
+    """At the top of the analytic sphere (chart 0: u grows with x, v with y) a tangent-space normal (a, b, c)
+    becomes a·x̂ + b·ŷ + c·ẑ."""
+    surf = analytic_surface(np.full((4, 4, 3), 200, np.uint8))
+    nm = np.zeros((4, 4, 3), np.uint8) + np.round((np.asarray(ts) + 1) * 127.5).astype(np.uint8)
+    r = render(surf, view=(0, 0), size=(33, 33), normal_map=nm)
+    np.testing.assert_allclose(r.normal[16, 16], expect, atol=0.02)
+
+
+def test_baked_normal_map_matches_the_detail_normals():
+    """Bake a finely bumped plane onto a flat one whose uv = (x, y): the decoded tangent-space normal is the
+    detailed surface's normal in the (x, y, z) frame."""
+    from neuralatlas.implicit.bake import bake_normal_map
+
+    def grid(n, amp):
+        x, y = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="xy")
+        z = amp * np.sin(4 * np.pi * x) * np.cos(2 * np.pi * y)
+        V = np.stack([x.ravel(), y.ravel(), z.ravel()], 1)
+        F = []
+        for i in range(n - 1):
+            for j in range(n - 1):
+                a, b, c, d = i * n + j, i * n + j + 1, (i + 1) * n + j, (i + 1) * n + j + 1
+                F += [[a, b, d], [a, d, c]]
+        return V, np.asarray(F, np.int64)
+
+    Vc, Fc = grid(5, 0.0)
+    FUV = Vc[Fc][..., :2]
+    Vd, Fd = grid(161, 0.01)
+    img = bake_normal_map(Vd, Fd, Vc, Fc, FUV, size=64)
+    ts = img.astype(float) / 127.5 - 1
+    cols, rows = np.meshgrid(np.arange(64), np.arange(64), indexing="xy")
+    x, y = (cols + 0.5) / 64, 1 - (rows + 0.5) / 64
+    dzdx = 0.01 * 4 * np.pi * np.cos(4 * np.pi * x) * np.cos(2 * np.pi * y)
+    dzdy = -0.01 * 2 * np.pi * np.sin(4 * np.pi * x) * np.sin(2 * np.pi * y)
+    n = np.stack([-dzdx, -dzdy, np.ones_like(x)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    inner = (slice(4, -4), slice(4, -4))
+    assert np.abs(ts[inner] - n[inner]).max() < 0.03
+    assert np.abs(n[..., 0]).max() > 0.1             # the bumps are visible

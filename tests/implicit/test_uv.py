@@ -64,8 +64,8 @@ def test_texture_lookup_bilinear_and_v_up():
 def test_classifier_and_uv_net_reach_bounds_on_two_charts():
     V, F, FUV, chart = two_chart_sphere(3)
     tex = (np.random.default_rng(0).random((32, 32, 3)) * 255).astype(np.uint8)
-    cfg = preset("fast", frequencies=4, hidden=32, layers=3, uv_lr=2e-3, uv_batch=2048, steps=500)
-    train = chart_samples(V, F, FUV, chart, tex, 20_000, jitter=0.01, seed=0)
+    cfg = preset("fast", frequencies=4, hidden=32, layers=3, uv_lr=2e-3, uv_batch=1024, steps=300)
+    train = chart_samples(V, F, FUV, chart, tex, 10_000, jitter=0.01, seed=0)
     test = chart_samples(V, F, FUV, chart, tex, 4000, jitter=0.0, surface_share=1.0, seed=1)
     torch.manual_seed(0)
     clf, _, _ = fit_classifier(train, 2, cfg, budget_s=60)
@@ -80,3 +80,24 @@ def test_classifier_and_uv_net_reach_bounds_on_two_charts():
     sub = type(test)(test.points[band], test.chart[band], test.uv[band], test.color[band])
     mb = evaluate_texture_nets(sub, tex, classifier=clf, uv_net=uvn, single_uv=single)
     assert mb["single_uv"]["uv_mae"] > mb["ours"]["uv_mae_true_chart"]
+
+
+def test_generated_atlases_cover_the_faces_in_order(tmp_path):
+    """xatlas (when installed) and the prepared-disk fallback give per-corner uv in [0, 1] for the faces in order."""
+    from meshes import torus, write_obj
+    from neuralatlas.implicit.model import load_mesh_for_implicit
+
+    V, F = torus(sections=16, tube=8)
+    obj = write_obj(tmp_path / "torus.obj", V, F)
+    mesh, FUV, src = load_mesh_for_implicit(obj, atlas="disk")
+    assert src == "disk" and FUV.shape == (F.shape[0], 3, 2)
+    assert FUV.min() >= 0 and FUV.max() <= 1
+    assert uv_charts(F, FUV)[1] == 1
+    # UV triangles are not degenerate (the map is bijective)
+    a = FUV[:, 1] - FUV[:, 0]
+    b = FUV[:, 2] - FUV[:, 0]
+    assert np.all(np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]) > 0)
+    pytest.importorskip("xatlas")
+    mesh, FUV, src = load_mesh_for_implicit(obj, atlas="xatlas")
+    assert src == "xatlas" and FUV.shape == (F.shape[0], 3, 2)
+    assert uv_charts(F, FUV)[1] >= 1

@@ -179,8 +179,8 @@ def register(sub, common) -> None:
     si.add_argument("--budget", type=float, help="seconds for sampling and all fits (fast: 90, paper: 1800)")
     si.add_argument("--steps", type=int, help="exact steps per network (reproducible; overrides --budget)")
     si.add_argument("--points", type=int, help="training samples per network (fast: 150000, paper: 10^6)")
-    si.add_argument("--atlas", choices=["auto", "file", "xatlas"], default="auto",
-                    help="UV atlas: the file's, else xatlas (auto); or force one")
+    si.add_argument("--atlas", choices=["auto", "file", "xatlas", "disk"], default="auto",
+                    help="UV atlas: the file's, else xatlas, else the prepared disk map (auto); or force one")
     si.add_argument("--no-baselines", action="store_true", help="skip OverfitColor and the single UV net")
     si.add_argument("--seed", type=int, default=0)
     si.add_argument("--threads", type=int, default=1, help="torch threads (default 1; 0 = torch's default)")

@@ -16,7 +16,7 @@ from typing import Optional
 import numpy as np
 import torch
 
-from ..errors import FormatError, MeshError
+from ..errors import FormatError, MeshError, NeuralAtlasError
 from ..io.npzfile import read_npz, write_npz
 from . import networks as nets
 from .config import ImplicitConfig, preset as _preset
@@ -28,6 +28,7 @@ logger = logging.getLogger(__name__)
 KIND = "implicit_surface"
 VERSION = 1
 OURS = ("sdf", "classifier", "uv")
+ATLAS_SOURCES = ("auto", "file", "xatlas", "disk")
 BASELINE_NETWORK = {"overfit_color": "color", "single_uv": "single_uv"}
 
 
@@ -209,22 +210,30 @@ def _default_texture():
 def load_mesh_for_implicit(path: str | Path, *, texture: str | Path | None = None, atlas: str = "auto"):
     """Read a mesh and give it a usable atlas: (MeshData, FUV (#F, 3, 2), atlas source string).
 
-    ``atlas``: "auto" (the file's UVs, else xatlas), "file" (must have UVs), "xatlas".
-    A texture given for a mesh without UVs is an error.
+    ``atlas``: "auto" (the file's UVs, else xatlas when installed, else the prepared disk
+    parameterisation), "file" (must have UVs), "xatlas", "disk". A texture given for a mesh
+    without UVs is an error.
     """
     from ..geometry.io import read_mesh
-    from .uv import generate_atlas
+    from .uv import disk_atlas, generate_atlas
 
-    if atlas not in ("auto", "file", "xatlas"):
-        raise ValueError(f"unknown atlas option {atlas!r}")
+    if atlas not in ATLAS_SOURCES:
+        raise NeuralAtlasError(f"unknown atlas source {atlas!r}; choose one of {', '.join(ATLAS_SOURCES)}")
     mesh = read_mesh(path, texture=texture)
-    if mesh.FUV is not None and atlas != "xatlas":
+    if mesh.FUV is not None and atlas in ("auto", "file"):
         return mesh, mesh.FUV, "file"
     if atlas == "file":
         raise MeshError(f"{path}: the mesh has no UV coordinates")
-    if mesh.texture is not None and mesh.FUV is None:
-        raise MeshError(f"{path}: a texture was given but the mesh has no UV coordinates")
-    return mesh, generate_atlas(mesh.V, mesh.F), "xatlas"
+    if atlas == "auto":
+        try:
+            import xatlas  # noqa: F401
+            atlas = "xatlas"
+        except ImportError:
+            logger.warning("xatlas is not installed; using the prepared disk parameterisation as a one-chart atlas")
+            atlas = "disk"
+    if atlas == "xatlas":
+        return mesh, generate_atlas(mesh.V, mesh.F), "xatlas"
+    return mesh, disk_atlas(path, mesh.V, mesh.F), "disk"
 
 
 def fit_implicit(mesh_path: str | Path, config: Optional[ImplicitConfig] = None, *, texture: str | Path | None = None,
@@ -237,7 +246,7 @@ def fit_implicit(mesh_path: str | Path, config: Optional[ImplicitConfig] = None,
     mesh_path : a triangle mesh; watertight, or open with a winding number that still separates inside/outside.
     config : :class:`ImplicitConfig` (default ``preset("fast")``); ``budget_s`` covers sampling and all fits.
     texture : image overriding the mesh's texture (the mesh must have UVs).
-    atlas : "auto" | "file" | "xatlas" (see :func:`load_mesh_for_implicit`).
+    atlas : "auto" | "file" | "xatlas" | "disk" (see :func:`load_mesh_for_implicit`).
     threads : torch threads during the fit (1 is fastest for these small networks on a shared CPU).
     progress : optional callable(str) told about each stage.
 

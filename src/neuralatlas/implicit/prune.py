@@ -97,7 +97,7 @@ def prune_implicit(surface, config: Optional[PruneConfig] = None, *, mesh: Optio
         raise MeshError(f"pruning retrains against the input mesh, which is not at {path!r}; pass it with --mesh")
     icfg = ImplicitConfig(**surface.meta["config"])
     md, FUV, _ = load_mesh_for_implicit(path, texture=prov.get("texture"),
-                                        atlas="xatlas" if prov.get("atlas") == "xatlas" else "auto")
+                                        atlas=prov.get("atlas") if prov.get("atlas") in ("xatlas", "disk") else "auto")
     V = (md.V - surface.center) / surface.scale
     F = md.F
     face_chart, K = uv_charts(F, FUV)

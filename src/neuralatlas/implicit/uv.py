@@ -26,7 +26,7 @@ import torch
 from ..errors import MeshError, ParameterizationError
 
 __all__ = ["uv_charts", "closest_surface", "ChartSamples", "label_points", "chart_samples", "texture_lookup",
-           "default_texture", "generate_atlas", "fit_classifier", "fit_uv_net", "fit_color_net",
+           "default_texture", "generate_atlas", "disk_atlas", "fit_classifier", "fit_uv_net", "fit_color_net",
            "predict_uv", "evaluate_texture_nets"]
 
 
@@ -157,6 +157,34 @@ def generate_atlas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     if idx.shape[0] != F.shape[0] or not np.array_equal(vmap[idx], F):
         raise ParameterizationError("xatlas changed the faces of the mesh; cannot use its atlas")
     return np.asarray(uvs, dtype=np.float64)[idx]
+
+
+def disk_atlas(path, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Per-corner UVs (#F, 3, 2) in [0, 1]² from neuralatlas' prepared disk parameterisation (one chart).
+
+    The fallback when ``xatlas`` is not installed: :func:`neuralatlas.prepare` cuts the surface to a
+    disk and maps it bijectively onto the unit disk; each input face takes the uv of its cut-mesh copy.
+    """
+    from ..preparation import prepare
+
+    surf = prepare(path)
+    fmap, J, vmap = np.asarray(surf.fmap), np.asarray(surf.J), np.asarray(surf.vmap)
+    if fmap.size != F.shape[0] or np.unique(fmap).size != F.shape[0]:
+        raise ParameterizationError(f"{path}: cleaning changed the faces of the mesh; no disk atlas can be "
+                                    "attached to them (pip install xatlas)")
+    order = np.empty(F.shape[0], dtype=np.int64)
+    order[fmap] = np.arange(fmap.size)
+    Fc = np.asarray(surf.F)[order]                      # the cut face of each input face
+    clean_of_corner = J[Fc]                             # (#F, 3) cleaned vertices of the cut corners
+    want = vmap[F]                                      # (#F, 3) cleaned vertices of the input corners
+    match = want[:, :, None] == clean_of_corner[:, None, :]
+    if not match.any(axis=2).all():
+        raise ParameterizationError(f"{path}: cannot match the prepared surface's corners to the mesh's")
+    pos = match.argmax(axis=2)
+    UV = np.asarray(surf.UV)
+    lo, hi = UV.min(axis=0), UV.max(axis=0)
+    UV = (UV - lo) / float((hi - lo).max()) * 0.98 + 0.01
+    return UV[np.take_along_axis(Fc, pos, axis=1)]
 
 
 # -- training -----------------------------------------------------------------------------------------------
