@@ -288,3 +288,18 @@ def test_report_command_on_the_demo_results(tmp_path, capsys):
     # alone, a parameterisation says how to get its pictures
     assert main(["report", str(files[0]), "-o", str(tmp_path / "alone")]) == 0
     assert "give its map file too" in (tmp_path / "alone" / "report.html").read_text()
+
+
+def test_without_trame_vtk_a_mesh_view_is_a_static_picture(monkeypatch):
+    from PIL import Image
+
+    monkeypatch.setattr(report_mod, "_have_vtkjs", lambda: False)
+    V, F = sphere(1)
+    rep = Report("t")
+    rep.add_mesh("m", V, F, scalars=V[:, 0])
+    page = rep.to_html()
+    assert 'class="na-3d"' not in page and "OfflineLocalView" not in page
+    (data,) = _img_payloads(page)
+    img = np.asarray(Image.open(io.BytesIO(data)).convert("RGB")).astype(int)
+    assert img.shape[:2] == (480, 640)
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 50  # a shaded, coloured sphere, not a blank frame

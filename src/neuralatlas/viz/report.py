@@ -295,16 +295,13 @@ def _frame_camera(pl, V: np.ndarray, F: np.ndarray) -> None:
 
 def _scene_zip(V: np.ndarray, F: np.ndarray, *, scalars: np.ndarray | None, uv: np.ndarray | None,
                texture: np.ndarray | None, rgb: np.ndarray | None, cmap: str, clim, log: bool,
-               points: np.ndarray | None, lines: np.ndarray | None, background) -> tuple[bytes, dict]:
-    """A vtk.js synchronisable scene (the ``.vtksz`` zip) of one mesh, serialised with trame-vtk."""
+               points: np.ndarray | None, lines: np.ndarray | None, background,
+               static: bool = False) -> tuple[bytes, dict]:
+    """A vtk.js synchronisable scene (the ``.vtksz`` zip) of one mesh, serialised with trame-vtk.
+
+    ``static=True``: a PNG screenshot of the same scene instead (when trame-vtk is missing).
+    """
     import pyvista as pv
-    from trame_vtk.modules.vtk.serializers import (
-        SynchronizationContext,
-        extract_array_hash,
-        initialize_serializers,
-        reference_id,
-        serialize,
-    )
 
     from .preview import _prefer_egl_without_display
 
@@ -354,6 +351,16 @@ def _scene_zip(V: np.ndarray, F: np.ndarray, *, scalars: np.ndarray | None, uv: 
                 scale=False, orient=False), color=(0.85, 0.1, 0.1))
         _frame_camera(pl, V, F)
         pl.render()
+        if static:
+            return png_bytes(np.asarray(pl.screenshot(return_img=True))), info
+        from trame_vtk.modules.vtk.serializers import (
+            SynchronizationContext,
+            extract_array_hash,
+            initialize_serializers,
+            reference_id,
+            serialize,
+        )
+
         initialize_serializers()
         ctx = SynchronizationContext()
         rw = pl.render_window
@@ -539,17 +546,20 @@ class Report:
         notes = []
         if caption:
             notes.append(_inline_markup(caption))
-        if not _have_vtkjs():
-            logger.warning("trame-vtk is not installed: the 3D view %r is a static picture", heading)
-            self._blocks.append(_Block("text", heading, "<p class='note'>interactive view unavailable "
-                                       "(install trame-vtk); no picture either.</p>"))
-            return self
+        static = not _have_vtkjs()
         data, info = _scene_zip(V, F, scalars=scalars, uv=uv, texture=texture, rgb=rgb, cmap=cmap, clim=clim,
-                                log=log, points=points, lines=lines, background=(0.97, 0.97, 0.98))
+                                log=log, points=points, lines=lines, background=(0.97, 0.97, 0.98), static=static)
         if "clim" in info:
             lo, hi = info["clim"]
             notes.append(f"colour: {_esc(scalar_label or 'value')} from {_esc(_format_value(lo))} to "
                          f"{_esc(_format_value(hi))} ({_esc(cmap)}{', log scale' if log else ''})")
+        if static:
+            logger.warning("trame-vtk is not installed: the 3D view %r is a static picture", heading)
+            notes.append("static picture: install trame-vtk for an interactive view")
+            out = (f'<figure><img alt="{_esc(heading or "3D view")}" src="data:image/png;base64,'
+                   f'{base64.b64encode(data).decode()}"><figcaption>{" · ".join(notes)}</figcaption></figure>')
+            self._blocks.append(_Block("image", heading, out))
+            return self
         k = len(self._scenes)
         self._scenes.append(base64.b64encode(data).decode())
         out = (f'<figure class="view3d"><div class="na-3d" id="{bid}" data-scene="{k}" style="height:{int(height)}px">'
