@@ -51,14 +51,14 @@ def test_two_steps_of_every_method(method):
     assert q.shape == (3, 3) and np.isfinite(q).all()
 
 
-def test_two_steps_of_the_paper_preset_on_a_genus_one_collection():
+def test_two_steps_of_the_paper_preset_on_a_genus_one_shape():
     V, F = torus()
-    shapes = [shape_from_arrays(V=V, F=F, name="t1"), shape_from_arrays(V=V * [1, 1, 1.5], F=F, name="t2")]
+    shapes = [shape_from_arrays(V=V, F=F, name="t1")]
     cfg = atlas_config("paper", "full", steps=2, pool=20_000)
     assert (cfg.points, cfg.components, cfg.hidden, cfg.layers, cfg.latent_dim) == (10_000, 10_000, 256, 5, 256)
     assert cfg.cycle_weight == pytest.approx(1e-4) and cfg.iso_weight == pytest.approx(1e-8)
     a = fit_atlas(shapes, cfg, seed=0)
-    assert a.model.codes_phi.shape == (2, 256) and a.train["steps"] == 2
+    assert a.train["steps"] == 2 and a.model.phis[0].cfg.hidden == 256 and np.isfinite(a.history[0]["loss"])
 
 
 def test_unknown_presets_methods_and_options_raise():

@@ -12,8 +12,13 @@ Presets (:func:`atlas_config`):
 
 * ``paper``: the paper's sizes (M = K = 10⁴ points/components, 5 × 256 MLPs,
   256-d latent codes) and weights;
-* ``fast``: the CPU default: M = K = 2000, 4 × 128 MLPs, 64-d codes, the same
-  weights (λ's scaled with M as above).
+* ``fast``: the CPU default: M = K = 1000, 4 × 128 MLPs, 64-d codes, the same
+  weights (λ's scaled with M as above) and α = 0.05 instead of 0.01. Measured on
+  teddy_1, 120 s single-thread runs (load ≈ 5-7): M = 2000 / α = 0.01 gave
+  Chamfer 5.8, normal Chamfer 1.06 (×10⁻²); M = 1000: 3.6 / 1.13; M = 1000 with
+  α = 0.05: 3.0 / 0.34; α = 0.1: 4.3 / 0.47. With few steps the α-scaled normal
+  term is too weak to fix φ's orientation at α = 0.01; evaluation always reports
+  normals at the paper's α.
 
 Methods (the rows of Table 1, switches on the same code path): ``full``
 (φ, ψ, n, r, p, i), ``phi-psi-n-r-p``, ``phi-n-r-p``, ``phi-n-r``, ``phi-n``,
@@ -61,13 +66,13 @@ class AtlasConfig:
 
     name: str = "fast"
     method: str = "full"
-    points: int = 2000
-    components: int = 2000
+    points: int = 1000
+    components: int = 1000
     hidden: int = 128
     layers: int = 4
     beta: float = 10.0
     latent_dim: int = 64
-    alpha: float = 0.01
+    alpha: float = 0.05
     domain: str = "gaussians"
     patches: int = 1
     normals: bool = True
@@ -82,7 +87,7 @@ class AtlasConfig:
     lambda_iso: Optional[float] = None
     lambda_rep: float = 1.0
     repulsion_cutoff: Optional[float] = 8.0
-    lr: float = 1e-3
+    lr: float = 5e-3
     final_lr_ratio: float = 0.1
     steps: Optional[int] = None
     budget_s: float = 600.0
@@ -115,7 +120,7 @@ def _fast() -> AtlasConfig:
 
 def _paper() -> AtlasConfig:
     return AtlasConfig(name="paper", points=10_000, components=10_000, hidden=256, layers=5, latent_dim=256,
-                       lr=5e-3, budget_s=3600.0)
+                       alpha=0.01, lr=5e-3, budget_s=3600.0)
 
 
 PRESETS: dict[str, Callable[[], AtlasConfig]] = {"fast": _fast, "paper": _paper}

@@ -72,7 +72,8 @@ def cmd_atlas(args: argparse.Namespace) -> int:
     if atlas.history:
         doc["final_losses"] = atlas.history[-1]
     if not args.no_mesh:
-        doc.update(write_atlas_outputs(atlas, _outputs_dir(out), texture_path=args.texture))
+        doc.update(write_atlas_outputs(atlas, _outputs_dir(out), texture_path=args.texture,
+                                       resolution=args.mesh_resolution, threshold=args.threshold))
     doc["total_seconds"] = round(time.perf_counter() - t0, 3)
     if args.json:
         _print_json(doc)
@@ -125,6 +126,9 @@ def register(sub, common) -> None:
     sa.add_argument("--seed", type=int, default=0)
     sa.add_argument("--texture", help="image drawn on the shared domain (default: a checkerboard)")
     sa.add_argument("--no-mesh", action="store_true", help="skip the OBJ/PNG outputs")
+    sa.add_argument("--mesh-resolution", type=int, default=128, help="grid size for meshing the domain (default 128)")
+    sa.add_argument("--threshold", type=float, default=0.2,
+                    help="domain = density ≥ THRESHOLD × mean density of P's samples (default 0.2)")
     sa.add_argument("--json", action="store_true")
     sa.set_defaults(func=cmd_atlas)
 

@@ -1,0 +1,46 @@
+"""``neuralatlas atlas`` / ``atlas-eval`` end to end (2 steps), and their one-line errors."""
+import json
+
+import numpy as np
+
+from meshes import sphere, torus, write_obj
+from neuralatlas.cli.main import main
+
+
+def test_atlas_and_atlas_eval_json(tmp_path, capsys):
+    V, F = torus()
+    write_obj(tmp_path / "a.obj", V, F)
+    write_obj(tmp_path / "b.obj", V * [1.2, 1, 1], F)
+    (tmp_path / "a.vts").write_text("0 0 0 0\n5 0 0 0\n")
+    (tmp_path / "b.vts").write_text("0 0 0 0\n5 0 0 0\n")
+    out = tmp_path / "ab.atlas.npz"
+    rc = main(["atlas", str(tmp_path / "a.obj"), str(tmp_path / "b.obj"), "-o", str(out), "--steps", "2",
+               "--points", "100", "--seed", "3", "--mesh-resolution", "24", "--json"])
+    assert rc == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["steps"] == 2 and doc["shapes"] == ["a", "b"] and out.is_file()
+    assert all((tmp_path / "ab.atlas_meshes" / f).is_file() for f in ("a.obj", "b.obj", "a.png", "density.png",
+                                                                         "shapes.png"))
+    rc = main(["atlas-eval", str(out), "--keypoints", str(tmp_path / "a.vts"), str(tmp_path / "b.vts"),
+               "--points", "300", "--json"])
+    assert rc == 0
+    ev = json.loads(capsys.readouterr().out)
+    for k in ("chamfer", "emd", "normal_chamfer", "normal_emd", "correspondence_l2"):
+        assert isinstance(ev[k], float) and np.isfinite(ev[k])
+    assert [r["shape"] for r in ev["per_shape"]] == ["a", "b"] and len(ev["pairs"]) == 2
+
+
+def test_atlas_errors_are_one_line(tmp_path, capsys):
+    V, _ = sphere(1)
+    np.savetxt(tmp_path / "c.xyz", V)
+    assert main(["atlas", str(tmp_path / "c.xyz"), "-o", str(tmp_path / "c.npz"), "--steps", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "no normals" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    np.savetxt(tmp_path / "d.xyz", np.c_[V, V])
+    assert main(["atlas", str(tmp_path / "d.xyz"), "-o", str(tmp_path / "d.npz"), "--steps", "1",
+                 "--points", "50", "--no-mesh"]) == 0
+    capsys.readouterr()
+    (tmp_path / "k1.txt").write_text("0\n3\n")
+    assert main(["atlas-eval", str(tmp_path / "d.npz"), "--keypoints", str(tmp_path / "k1.txt"),
+                 "--points", "200"]) == 2
+    assert "vertex-index keypoints need a mesh" in capsys.readouterr().err
