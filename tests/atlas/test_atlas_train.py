@@ -6,7 +6,7 @@ import torch
 import neuralatlas
 from meshes import sphere, torus
 from neuralatlas.atlas import METHODS, PRESETS, atlas_config, evaluate_atlas, fit_atlas, shape_from_arrays
-from neuralatlas.atlas.result import SurfaceAtlas, transfer_points
+from neuralatlas.atlas.result import SurfaceAtlas, transfer_keypoints, transfer_points
 from neuralatlas.errors import FormatError, NeuralAtlasError
 
 
@@ -97,6 +97,12 @@ def test_format_round_trip_and_transfer(tmp_path):
     assert abs(sum(out[0]["barycentric"]) - 1) < 1e-9
     with pytest.raises(NeuralAtlasError, match="out of range"):
         transfer_points(b, 0, 2, pts)
+    from neuralatlas.io.keypoints import Keypoints
+
+    by_id = transfer_keypoints(b, "a", "b", Keypoints("indices", np.arange(4), None))
+    assert np.allclose([d["xyz"] for d in by_id], [d["xyz"] for d in transfer_points(b, 0, 1, pts)])
+    with pytest.raises(NeuralAtlasError, match="no shape"):
+        b.shape_index("c")
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a zip")
     with pytest.raises(FormatError):

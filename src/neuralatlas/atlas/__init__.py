@@ -18,7 +18,7 @@ __all__ = [
     "chamfer", "chamfer_terms", "nearest_neighbours", "isometric_energy",
     "AtlasConfig", "atlas_config", "fit_atlas", "PRESETS", "METHODS",
     "Shape", "read_shape", "shape_from_arrays",
-    "SurfaceAtlas", "transfer_points",
+    "SurfaceAtlas", "transfer_points", "transfer_keypoints",
     "evaluate_atlas", "point_set_metrics", "PAPER_SHREC",
     "domain_mesh", "atlas_meshes", "checkerboard", "write_textured_obj", "render_density", "render_shapes",
 ]
@@ -29,7 +29,7 @@ _WHERE = {
     "chamfer": "losses", "chamfer_terms": "losses", "nearest_neighbours": "losses", "isometric_energy": "losses",
     "AtlasConfig": "train", "atlas_config": "train", "fit_atlas": "train", "PRESETS": "train", "METHODS": "train",
     "Shape": "inputs", "read_shape": "inputs", "shape_from_arrays": "inputs",
-    "SurfaceAtlas": "result", "transfer_points": "result",
+    "SurfaceAtlas": "result", "transfer_points": "result", "transfer_keypoints": "result",
     "evaluate_atlas": "evaluate", "point_set_metrics": "evaluate", "PAPER_SHREC": "evaluate",
     "domain_mesh": "mesh", "atlas_meshes": "mesh", "checkerboard": "mesh", "write_textured_obj": "mesh",
     "render_density": "mesh", "render_shapes": "mesh",

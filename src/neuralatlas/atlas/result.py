@@ -18,7 +18,7 @@ from ..errors import NeuralAtlasError
 from .inputs import Shape
 from .model import AtlasModel, AtlasSpec
 
-__all__ = ["SurfaceAtlas", "transfer_points", "KIND", "VERSION"]
+__all__ = ["SurfaceAtlas", "transfer_points", "transfer_keypoints", "KIND", "VERSION"]
 
 KIND = "surface_atlas"
 VERSION = 1
@@ -54,6 +54,16 @@ class SurfaceAtlas:
     def has_chart(self) -> bool:
         return self.model.psi is not None
 
+    def shape_index(self, key) -> int:
+        """Index of a shape given its index (int or digit string) or its name."""
+        names = [s.name for s in self.shapes]
+        if isinstance(key, str) and key in names:
+            return names.index(key)
+        try:
+            return self._check(int(key))
+        except ValueError:
+            raise NeuralAtlasError(f"no shape {key!r} in the atlas (shapes: {', '.join(names)})") from None
+
     def _check(self, i: int) -> int:
         if not 0 <= int(i) < self.n_shapes:
             raise NeuralAtlasError(f"shape index {i} out of range (the atlas has {self.n_shapes} shapes: "
@@ -68,9 +78,8 @@ class SurfaceAtlas:
         i = self._check(i)
         x = torch.as_tensor(np.asarray(uv), dtype=torch.float32)
         p = None if patch is None else torch.as_tensor(np.asarray(patch), dtype=torch.int64)
-        with torch.enable_grad():  # Jacobians are forward-mode by hand; no autograd needed, but harmless
-            xyz, n, _ = self.model.phi(x, i, p)
-        return xyz.detach().double().numpy(), (n.detach() / self.alpha).double().numpy()
+        xyz, n, _ = self.model.phi(x, i, p)  # the Jacobian is propagated by hand: no autograd needed
+        return xyz.double().numpy(), (n / self.alpha).double().numpy()
 
     @torch.no_grad()
     def chart(self, i: int, xyz: np.ndarray, normals: np.ndarray) -> np.ndarray:
@@ -224,6 +233,26 @@ def transfer_points(atlas: SurfaceAtlas, i: int, j: int, points_xyz: np.ndarray)
         out.append({"xyz": sj.to_input(C[k]).tolist(), "face": int(fidx[fi[k]]), "vertices": sj.F[fi[k]].tolist(),
                     "barycentric": bary[k].tolist(), "xyz_atlas": sj.to_input(q[k]).tolist()})
     return out
+
+
+def transfer_keypoints(atlas: SurfaceAtlas, i, j, kp) -> list[dict]:
+    """:func:`transfer_points` for a :class:`~neuralatlas.io.keypoints.Keypoints` of shape ``i``
+    (vertex ids of i's mesh, ``x y z`` points or ``.vts`` rows, in i's input coordinates).
+    ``i``/``j``: shape indices or names."""
+    from ..io.keypoints import KeypointError
+
+    i, j = atlas.shape_index(i), atlas.shape_index(j)
+    sh = atlas.shapes[i]
+    if kp.points is not None:
+        P = kp.points
+    else:
+        if sh.kind != "mesh":
+            raise KeypointError(f"vertex-index keypoints need a mesh shape ({sh.name} is a point cloud)")
+        if kp.indices.max() >= len(sh.V):
+            raise KeypointError(f"vertex index {int(kp.indices.max())} out of range for {sh.name} "
+                                f"({len(sh.V)} vertices)")
+        P = sh.to_input(sh.V[kp.indices])
+    return transfer_points(atlas, i, j, P)
 
 
 def _barycentric(P: np.ndarray, tri: np.ndarray) -> np.ndarray:

@@ -247,6 +247,9 @@ def fit_atlas(shapes: Sequence[Shape], config: Optional[AtlasConfig] = None, *, 
             if progress is not None:
                 progress(step, rec)
         step += 1
+    if history and history[-1]["step"] != step - 1 and step > 0:  # the last step's losses too
+        history.append({"step": step - 1, "loss": float(loss.detach()),
+                        "seconds": round(time.perf_counter() - t0, 3), **terms})
     seconds = time.perf_counter() - t0
     train = {"steps": step, "seconds": round(seconds, 3), "stop_reason": budget.stop_reason,
              "skipped_steps": skipped, "seed": seed, "seconds_per_step": round(seconds / max(step, 1), 5)}
