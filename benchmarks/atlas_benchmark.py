@@ -116,6 +116,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-collection", action="store_true")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "atlas"))
+    ap.add_argument("--merge", nargs="+", default=[], metavar="JSON",
+                    help="earlier result files whose rows are kept (before this run's rows) in the output")
     args = ap.parse_args(argv)
     if args.one:
         print(json.dumps(run_one(json.loads(args.one))))
@@ -149,10 +151,22 @@ def main(argv=None) -> int:
                                  f"{r['correspondence_l2'] if r['correspondence_l2'] is None else round(r['correspondence_l2'], 2)}"
                                  f" ({r['train_seconds']} s, {r['steps']} steps)"), flush=True)
                 ok = [r for r in runs if "error" not in r]
-                row = {"collection": coll, "kind": kind, "method": method, "runs": runs,
+                row = {"collection": coll, "kind": kind, "method": method, "budget_s": budget,
+                       "preset": args.preset, "overrides": overrides, "runs": runs,
                        **{k: _agg(ok, k) for k in KEYS + ("chamfer_squared", "train_seconds", "peak_rss_mb",
                                                           "steps")}}
                 rows.append(row)
+    merged = []
+    for f in args.merge:
+        old = json.loads(Path(f).read_text())
+        for r in old["rows"]:
+            r.setdefault("budget_s", old["budget_single_s"] if r["kind"] == "single" else old["budget_collection_s"])
+            r.setdefault("preset", old.get("preset")), r.setdefault("overrides", old.get("overrides"))
+            r.setdefault("load_average", [old.get("load_average_start"), old.get("load_average_end")])
+            merged.append(r)
+    for r in rows:
+        r["load_average"] = [load0, os.getloadavg()]
+    rows = merged + rows
     load1 = os.getloadavg()
     doc = {"preset": args.preset, "seeds": args.seeds, "budget_single_s": args.budget_single,
            "budget_collection_s": args.budget_collection, "overrides": overrides,
@@ -162,19 +176,28 @@ def main(argv=None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(doc, indent=1))
     lines = ["# Joint surface atlases: Table 1 on SHREC'07 teddy / ant", "",
-             f"Preset `{args.preset}`, seeds {args.seeds}, budgets {args.budget_single:g} s (single shape) / "
-             f"{args.budget_collection:g} s (collection of {args.shapes_per_collection}), overrides {overrides}. "
-             f"Load average at start {load0[0]:.2f}, at end {load1[0]:.2f} (2 shared cores; times are inflated "
-             "when others run). Values ×10⁻², mean ± std over seeds; in brackets the paper's SHREC number for "
+             f"Each table says its preset, budget and seeds. Collections of {args.shapes_per_collection} shapes. "
+             f"Load average (1 min) at start {load0[0]:.2f}, at end {load1[0]:.2f} of the last invocation (2 shared "
+             "cores; times are inflated when others run). Values ×10⁻², mean ± std over seeds; in brackets the "
+             "paper's SHREC number for "
              "the same row (its collections of ant, teddy, cups, armadillo; 4 shapes each). Chamfer = mean of the "
              "two directions of nearest-neighbour distances, EMD = mean matched distance (see "
              "neuralatlas/atlas/evaluate.py for why these variants match the paper's table).", ""]
-    for coll in args.collections:
+    colls = list(dict.fromkeys([r["collection"] for r in rows]))
+    for coll in colls:
         for kind in ("single", "collection"):
             sel = [r for r in rows if r["collection"] == coll and r["kind"] == kind]
             if not sel:
                 continue
+            budgets = sorted({f"{r['budget_s']:g} s" for r in sel})
+            presets = sorted({str(r.get("preset")) for r in sel})
+            seeds = sorted({run.get("seed") for r in sel for run in r["runs"]})
+            loads = [r.get("load_average") for r in sel if r.get("load_average")]
+            load_txt = (f", load average {min(l[0][0] for l in loads if l[0]):.1f}-"
+                        f"{max(l[1][0] for l in loads if l[1]):.1f}") if loads and all(l[0] and l[1] for l in loads) else ""
             lines += [f"## {coll}: {kind}", "",
+                      f"preset {', '.join(presets)}, budget {', '.join(budgets)} per run, seeds {seeds}, "
+                      f"overrides {sel[0].get('overrides')}{load_txt}", "",
                       "| row | Chamfer | EMD | normal Ch. | normal EMD | corresp. L2 | Eq. 6 Chamfer | steps | "
                       "train s | peak MB |", "|---|---|---|---|---|---|---|---|---|---|"]
             for r in sel:
