@@ -316,8 +316,9 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
         def baseline():
             over = {"budget_s": cfg.fit_budget_s, **({"steps": cfg.fit_steps} if cfg.fit_steps else {})}
             phi = fit_surface_map(surf_s, preset("paper", **over), seed=cfg.seed, progress=progress)
-            phi.meta["metrics"] = evaluate_map(phi, samples=cfg.eval_samples, chamfer_samples=cfg.eval_samples,
-                                               resolution=cfg.eval_resolution)
+            # the paper network (10 residual blocks of 256) is slow to evaluate on a CPU: a fifth of the samples
+            n = max(cfg.eval_samples // 5, 5_000)
+            phi.meta["metrics"] = evaluate_map(phi, samples=n, chamfer_samples=n, resolution=min(cfg.eval_resolution, 128))
             phi.meta["command"] = command
             phi.save(out / "spot.paper.map.npz")
             return phi
