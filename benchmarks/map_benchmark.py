@@ -2,10 +2,14 @@
 
     .venv/bin/python benchmarks/map_benchmark.py [--budget 180] [--long 1200]
 
-Both teddies are cut through the same four keypoints (ear, foot, foot, ear:
-SHREC rows 22, 12, 13, 23), fit with the fast preset (30 s each), and mapped
-with four more keypoints as constraints (rows 0, 7, 9, 16); the remaining
-SHREC keypoints are held out and only measured. A probe of 20k source
+Both teddies are cut through the same six keypoints (ear, hand, foot, foot,
+hand, ear: SHREC rows 22, 7, 12, 13, 9, 23), fit with the fast preset (30 s
+each), and mapped with four more keypoints as interior constraints (rows 0,
+15, 16, 21: head, belly, back, chest); the other 14 SHREC keypoints are held
+out and only measured. (A cut through ears and feet only passed the right hand
+on different sides on the two teddies: that constraint then sat 0.8 apart in
+the two disks and no continuous map can meet it; ``map`` now warns about such
+cuts.) A probe of 20k source
 samples records D_iso (mean, ε = 0, area-weighted) every ~10 s of
 optimisation (evaluation time excluded). With --long S, the default
 settings also run for S seconds, to compare its value at --budget with it.
@@ -22,8 +26,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 DATA = HERE.parent.parent / "shared" / "data" / "shrec07"
-CUT = [22, 12, 13, 23]
-CONSTRAINTS = [0, 7, 9, 16]
+CUT = [22, 7, 12, 13, 9, 23]
+CONSTRAINTS = [0, 15, 16, 21]
 
 
 def _subset(vts: Path, rows: list[int], out: Path) -> Path:
@@ -76,7 +80,7 @@ def main() -> None:
         pair = map_surfaces(maps[0], maps[1], kps[0], kps[1], cfg, heldout=(hos[0], hos[1]), callback=callback)
         m = pair.meta["metrics"]
         rows.append({"preset": name, "budget_s": budget, **{k: v for k, v in m.items() if k != "proxy"},
-                     "proxy": m["proxy"], "trace": trace})
+                     "proxy": m["proxy"], "trace": trace, "warnings": pair.meta["warnings"]})
         print(f"done {name} {budget}", flush=True)
     head = ("| settings | budget s | its | D_iso mean | D_iso median | D_conf median | flipped % | keypoint err "
             "| held-out err | coverage | boundary err |")
@@ -101,6 +105,30 @@ def main() -> None:
     (HERE / "results").mkdir(exist_ok=True)
     (HERE / "results" / "map.json").write_text(json.dumps(rows, indent=1))
     (HERE / "results" / "map.md").write_text(table + "\n")
+    _plot(rows, rows[0]["proxy"]["d_iso_mean"], HERE / "results" / "map.png")
+
+
+def _plot(rows, proxy: float, path: Path) -> None:
+    """Distortion-versus-time curves (probe of 20k samples every ~10 s) of every run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for r in rows:
+        t = [x[0] for x in r["trace"]]
+        d = [x[1] for x in r["trace"]]
+        ax.plot(t, d, marker=".", label=f"{r['preset']} ({r['budget_s']:.0f} s budget)")
+    ax.axhline(proxy, color="gray", ls="--", label="proxy (h = R)")
+    ax.set_xscale("symlog", linthresh=10)
+    ax.set_xlabel("optimisation time, s (2-core CPU)")
+    ax.set_ylabel("D_iso mean (area-weighted)")
+    ax.set_title("teddy_1 → teddy_2")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
