@@ -143,12 +143,22 @@ def bench_normal_mapping(budget, size, faces=3000):
         mapped = render(surf, camera=cam, texture=grey, normal_map=nmap)
         for tag, img in (("input", ref.image), ("plain", plain.image), ("normal_mapped", mapped.image)):
             save_png(img, OUT / f"nefertiti_view{k}_{tag}.png")
+        both = ref.hit & plain.hit
+
+        def angle(a):
+            c = np.clip((a.normal[both] * ref.normal[both]).sum(-1), -1, 1)
+            return float(np.degrees(np.arccos(c)).mean())
+
         rows.append({"view": [az, el], "psnr_without": psnr(plain.image, ref.image),
-                     "psnr_with": psnr(mapped.image, ref.image)})
+                     "psnr_with": psnr(mapped.image, ref.image),
+                     "normal_error_deg_without": angle(plain), "normal_error_deg_with": angle(mapped)})
     return {"coarse_faces": int(F.shape[0]), "full_faces": int(full.F.shape[0]), "charts": surf.charts,
             "bake_seconds": round(bake_s, 2), "views": rows,
             "psnr_without": float(np.mean([r["psnr_without"] for r in rows])),
             "psnr_with": float(np.mean([r["psnr_with"] for r in rows])),
+            "normal_error_deg_without": float(np.mean([r["normal_error_deg_without"] for r in rows])),
+            "normal_error_deg_with": float(np.mean([r["normal_error_deg_with"] for r in rows])),
+            "load_average": loadavg(),
             "chart_accuracy": surf.metrics["chart_accuracy"], "uv_mae": surf.metrics["uv_mae"]}
 
 
@@ -198,7 +208,10 @@ def markdown(doc):
         L += ["", "## Normal mapping (nefertiti)", "",
               f"Decimated to {n['coarse_faces']} faces (from {n['full_faces']}), xatlas atlas ({n['charts']} charts), "
               f"1024² tangent-space normal map baked from the full mesh in {n['bake_seconds']} s. Grey albedo; PSNR "
-              f"against the full mesh: {n['psnr_without']:.2f} dB without, {n['psnr_with']:.2f} dB with normal mapping."]
+              f"against the full mesh: {n['psnr_without']:.2f} dB without, {n['psnr_with']:.2f} dB with normal mapping; "
+              f"mean angle between the rendered normals and the full mesh's (pixels both hit): "
+              f"{fmt(n.get('normal_error_deg_without'))}° without, {fmt(n.get('normal_error_deg_with'))}° with. "
+              "Renders in out/implicit_benchmark/nefertiti_view*_{input,plain,normal_mapped}.png."]
     L += ["", f"Measured {doc['date']}; load averages are recorded in implicit.json next to every time."]
     return "\n".join(L) + "\n"
 
@@ -210,7 +223,18 @@ def main():
     ap.add_argument("--prune-budget", type=float, default=15.0, help="retraining seconds per pruning round")
     ap.add_argument("--quick", action="store_true", help="spot only, no pruning/normal mapping")
     ap.add_argument("--skip", nargs="*", default=[], choices=["prune", "normals"])
+    ap.add_argument("--only", choices=["normals"], help="rerun one part, keeping the rest of implicit.json")
     args = ap.parse_args()
+    if args.only:
+        torch.set_num_threads(1)
+        OUT.mkdir(parents=True, exist_ok=True)
+        doc = json.loads((RESULTS / "implicit.json").read_text())
+        doc["normal_mapping"] = bench_normal_mapping(doc["budget"], tuple(doc["size"]))
+        doc["normal_mapping"]["command"] = "python benchmarks/implicit_benchmark.py " + " ".join(sys.argv[1:])
+        (RESULTS / "implicit.json").write_text(json.dumps(doc, indent=1))
+        (RESULTS / "implicit.md").write_text(markdown(doc))
+        print(markdown(doc))
+        return
     torch.set_num_threads(1)
     OUT.mkdir(parents=True, exist_ok=True)
     doc = {"command": "python benchmarks/implicit_benchmark.py " + " ".join(sys.argv[1:]),
