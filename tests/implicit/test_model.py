@@ -177,7 +177,7 @@ def test_report_sections(fitted, tmp_path):
 
     surf, _, _ = fitted
     rep = Report("implicit")
-    add_implicit_surface_sections(rep, surf, size=(32, 32), views=((0.0, 0.0),), mesh_resolution=24)
+    add_implicit_surface_sections(rep, surf, size=(24, 24), views=((0.0, 0.0),), mesh_resolution=16)
     html = rep.write(tmp_path).read_text()
     for h in ("ours against the baselines", "Geometry and size", "Renders from azimuth 0", "overfit_color"):
         assert h in html

@@ -81,8 +81,9 @@ def test_sdf_geometric_init_is_near_a_sphere():
     with torch.no_grad():
         f = net(p)
     # starts as a rough sphere of radius ~0.5: positive outside at r = 0.8, negative at the centre
+        f0 = net(torch.zeros(1, 3))
     assert float(f.mean()) > 0
-    assert float(net(torch.zeros(1, 3))) < 0
+    assert float(f0) < 0
 
 
 def test_sparse_bytes():
