@@ -66,7 +66,7 @@ def _paper() -> ImplicitConfig:
 
 def _fast() -> ImplicitConfig:
     return ImplicitConfig(name="fast", sdf_points=150_000, sdf_oversample=8, sdf_lr=5e-3, sdf_batch=4096, omega0=10.0,
-                          hidden=32, uv_points=150_000, uv_lr=1e-3, uv_batch=4096, frequencies=8,
+                          hidden=32, uv_points=150_000, uv_lr=3e-3, uv_batch=4096, frequencies=8,
                           eval_points=20_000)
 
 
