@@ -167,23 +167,27 @@ class DomainInverse:
     """g⁻¹ for a map g: Ω_c → Ω (a :class:`CompositeMap`), in float64.
 
     ``inverse(p)``: p (N, 2) → (u (N, 2), residual |g(u) − p| (N,)). Start: the nearest
-    of g's values on a ``grid`` × ``grid`` table over the disk of radius 1.05; then Newton
-    u ← u − J_g(u)⁻¹ (g(u) − p) (steps capped at 0.25, iterates kept within radius 1.25)
-    until the residual is below ``tol`` or ``iterations`` are done.
+    of g's values on a ``grid`` × ``grid`` table over the disk of radius 1.05; then
+    ``chord_iterations`` chord steps u ← u − J_g(u₀)⁻¹ (g(u) − p) with the tabulated Jacobian
+    (one forward pass each), then Newton u ← u − J_g(u)⁻¹ (g(u) − p) on the points not yet
+    converged (steps capped at 0.25, iterates kept within radius 1.25) until the residual is
+    below ``tol`` or ``iterations`` are done.
     """
 
-    def __init__(self, g: torch.nn.Module, *, grid: int = 192, iterations: int = 20, tol: float = 1e-10):
+    def __init__(self, g: torch.nn.Module, *, grid: int = 192, iterations: int = 20, tol: float = 1e-10,
+                 chord_iterations: int = 8):
         from scipy.spatial import cKDTree
 
         self.g = copy.deepcopy(g).double().eval()
         for q in self.g.parameters():
             q.requires_grad_(False)
-        self.iterations, self.tol = iterations, tol
+        self.iterations, self.tol, self.chord_iterations = iterations, tol, chord_iterations
         self.cache: dict = {}  # preimages of the last few inputs (see InducedPairMap)
         self.U = _disk_grid(grid, 1.05)
         with torch.no_grad():
-            G = self.g(torch.from_numpy(self.U)).numpy()
-        self.tree = cKDTree(G)
+            G, J = forward_with_jacobian(self.g, torch.from_numpy(self.U))
+            self.Jinv = torch.nan_to_num(inverse_2x2(J), nan=0.0, posinf=0.0, neginf=0.0)
+        self.tree = cKDTree(G.numpy())
 
     @torch.no_grad()
     def __call__(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -191,20 +195,25 @@ class DomainInverse:
         _, idx = self.tree.query(p)
         u = torch.from_numpy(self.U[idx].copy())
         pt = torch.from_numpy(p)
+        # chord iterations with the table's Jacobian at the start point (forward passes only; the
+        # contraction factor is |J(u₀)⁻¹ (J(u₀) − J(u))|, small at the table's spacing), then Newton
+        Jinv = self.Jinv[idx]
         res = torch.full((len(p),), np.inf, dtype=torch.float64)
         active = torch.arange(len(p))
-        for _ in range(self.iterations + 1):
-            y, J = forward_with_jacobian(self.g, u[active])
-            r = y - pt[active]
+        for it in range(self.chord_iterations + self.iterations + 1):
+            r = self.g(u[active]) - pt[active]
             res[active] = r.norm(dim=1)
             keep = res[active] > self.tol
-            active, r, J = active[keep], r[keep], J[keep]
-            if active.numel() == 0:
+            active, r = active[keep], r[keep]
+            if active.numel() == 0 or it == self.chord_iterations + self.iterations:
                 break
-            du = (inverse_2x2(J) @ r.unsqueeze(-1)).squeeze(-1)
+            if it < self.chord_iterations:
+                du = (Jinv[active] @ r.unsqueeze(-1)).squeeze(-1)
+            else:
+                _, J = forward_with_jacobian(self.g, u[active])
+                du = (inverse_2x2(J) @ r.unsqueeze(-1)).squeeze(-1)
             du = torch.nan_to_num(du, nan=0.0, posinf=0.0, neginf=0.0)
-            n = du.norm(dim=1, keepdim=True)
-            du = du * torch.clamp(0.25 / n.clamp_min(1e-300), max=1.0)
+            du = du * torch.clamp(0.25 / du.norm(dim=1, keepdim=True).clamp_min(1e-300), max=1.0)
             un = u[active] - du
             rn = un.norm(dim=1, keepdim=True)
             u[active] = torch.where(rn > 1.25, un / rn * 1.25, un)
