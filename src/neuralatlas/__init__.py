@@ -36,7 +36,15 @@ def load(path):
     from .io.npzfile import read_meta
     from .errors import FormatError
 
+    from pathlib import Path
+
+    if Path(path).is_dir() and (Path(path) / "collection.npz").is_file():  # a collection folder
+        path = Path(path) / "collection.npz"
     kind = read_meta(path).get("kind")
+    if kind == "surface_collection":
+        from .maps.collection import SurfaceCollection
+
+        return SurfaceCollection.load(path)
     if kind == "prepared_surface":
         from .prepared import PreparedSurface
 

@@ -307,7 +307,10 @@ def cmd_transfer(args: argparse.Namespace) -> int:
     from ..io.keypoints import read_keypoints
     from ..io.npzfile import write_npz
     from ..maps.pair import SurfacePair
+    from .collection import is_collection, transfer_from_collection
 
+    if is_collection(args.map):  # a collection folder: --from I --to J (cli/collection.py)
+        return transfer_from_collection(args)
     pair = SurfacePair.load(args.map)
     if args.points is None and args.dense is None and args.texture_out is None:
         raise NeuralAtlasError("give --points FILE, --dense OUT.npz or --texture-out DIR")
@@ -467,6 +470,8 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--points", help="vertex ids, x y z points or .vts of the source")
     st.add_argument("--dense", help="write every source vertex's target point to this .npz")
     st.add_argument("--texture-out", help="write the source mesh carrying the target's texture (OBJ+MTL+PNG) here")
+    st.add_argument("--from", dest="from_shape", metavar="I", help="source shape of a collection (index or name)")
+    st.add_argument("--to", dest="to_shape", metavar="J", help="target shape of a collection (index or name)")
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=cmd_transfer)
 
@@ -480,6 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
     __import__("neuralatlas.cli.atlas", fromlist=["register"]).register(sub, common)  # atlas, atlas-eval
     __import__("neuralatlas.cli.implicit", fromlist=["register"]).register(sub, common)  # implicit, render, prune
     __import__("neuralatlas.cli.report", fromlist=["register"]).register(sub, common)  # report
+    __import__("neuralatlas.cli.collection", fromlist=["register"]).register(sub, common)  # collection
     return p
 
 
