@@ -365,7 +365,10 @@ def _report(args, doc: dict, text: Callable[[dict], str]) -> None:
     if args.json:
         _print_json(doc)
     else:
-        print(text(doc))
+        out = text(doc)
+        if doc.get("report") and str(doc["report"]) not in out:  # written by --report DIR
+            out += f"\n  report    {doc['report']}"
+        print(out)
 
 
 def build_parser() -> argparse.ArgumentParser:
