@@ -44,3 +44,18 @@ def test_atlas_errors_are_one_line(tmp_path, capsys):
     assert main(["atlas-eval", str(tmp_path / "d.npz"), "--keypoints", str(tmp_path / "k1.txt"),
                  "--points", "200"]) == 2
     assert "vertex-index keypoints need a mesh" in capsys.readouterr().err
+
+
+def test_report_sections(tmp_path):
+    from neuralatlas.atlas import atlas_config, evaluate_atlas, fit_atlas, shape_from_arrays
+    from neuralatlas.atlas.report import add_surface_atlas_sections
+    from neuralatlas.viz.report import Report
+
+    V, F = sphere(2)
+    a = fit_atlas([shape_from_arrays(V=V, F=F, name="s")],
+                  atlas_config("fast", steps=2, points=100, components=100, hidden=16, layers=2, pool=500))
+    rep = Report("atlas")
+    add_surface_atlas_sections(rep, a, evaluation=evaluate_atlas(a, points=200), mesh=False, resolution=24)
+    assert {"metrics (×10⁻²)", "learned density and domain", "textured shapes"} <= set(rep.headings)
+    html = rep.write(tmp_path).read_text()
+    assert "data:image/png;base64" in html and "2.3" in html  # the paper's Chamfer next to ours

@@ -74,13 +74,22 @@ def cmd_atlas(args: argparse.Namespace) -> int:
     if not args.no_mesh:
         doc.update(write_atlas_outputs(atlas, _outputs_dir(out), texture_path=args.texture,
                                        resolution=args.mesh_resolution, threshold=args.threshold))
+    if args.report:
+        from ..atlas.report import add_surface_atlas_sections
+        from ..viz.report import Report
+
+        rep = Report(f"surface atlas: {', '.join(names)}", command=args.command_line,
+                     parameters={"preset": cfg.name, "method": cfg.method, "seed": args.seed,
+                                 "budget_s": cfg.budget_s, "steps": cfg.steps})
+        add_surface_atlas_sections(rep, atlas, mesh=not args.no_mesh)
+        doc["report"] = str(rep.write(args.report))
     doc["total_seconds"] = round(time.perf_counter() - t0, 3)
     if args.json:
         _print_json(doc)
     else:
         print(f"atlas of {len(shapes)} shape(s) → {out} ({doc['steps']} steps, {doc['seconds']:.1f} s, "
               f"{cfg.name}/{cfg.method})")
-        for k in ("meshes", "density_png", "shapes_png"):
+        for k in ("meshes", "density_png", "shapes_png", "report"):
             if k in doc:
                 print(f"  {k}: {doc[k]}")
     return 0
@@ -99,7 +108,7 @@ def cmd_atlas_eval(args: argparse.Namespace) -> int:
     print(f"{args.atlas}: {atlas.n_shapes} shape(s), units ×1e-2 (paper SHREC, full method, in brackets)")
     for k in ("chamfer", "emd", "normal_chamfer", "normal_emd", "correspondence_l2"):
         v = doc.get(k)
-        print(f"  {k:18s} {'-' if v is None else f'{v:8.3f}'}   [{doc['paper_shrec'][k]}]")
+        print(f"  {k:18s} {'-' if v is None else f'{v:.3f}':>8s}   [{doc['paper_shrec'][k]}]")
     print(f"  {'chamfer_squared':18s} {doc['chamfer_squared']:8.3f}   (Eq. 6)")
     for r in doc["per_shape"]:
         print(f"  {r['shape']:18s} chamfer {r['chamfer']:.3f}  emd {r.get('emd', float('nan')):.3f}  "
@@ -129,6 +138,7 @@ def register(sub, common) -> None:
     sa.add_argument("--mesh-resolution", type=int, default=128, help="grid size for meshing the domain (default 128)")
     sa.add_argument("--threshold", type=float, default=0.2,
                     help="domain = density ≥ THRESHOLD × mean density of P's samples (default 0.2)")
+    sa.add_argument("--report", metavar="DIR", help="also write DIR/report.html (pictures, losses, 3D views)")
     sa.add_argument("--json", action="store_true")
     sa.set_defaults(func=cmd_atlas)
 
