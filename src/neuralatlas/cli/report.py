@@ -70,6 +70,8 @@ def _load_results(paths: Iterable[str]) -> list[tuple[str, str, Any]]:
 
     metas = []
     for p in paths:
+        if Path(p).is_dir() and (Path(p) / "collection.npz").is_file():  # a collection folder, as load() reads it
+            p = str(Path(p) / "collection.npz")
         kind = read_meta(p).get("kind")
         if kind not in SECTION_WRITERS:
             raise ReportError(f"{p}: no report for files of kind {kind!r} "
@@ -119,7 +121,7 @@ def register(sub, common: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         description="Build DIR/report.html (one file, opens offline: tables, pictures, plots and "
                                     "interactive 3D views) from prepared surfaces, maps, parameterisations and "
                                     "map pairs. Give a parameterisation's map file too for its pictures.")
-    sr.add_argument("results", nargs="+", metavar="RESULT", help="neuralatlas .npz result files")
+    sr.add_argument("results", nargs="+", metavar="RESULT", help="neuralatlas .npz result files (or collection folders)")
     sr.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for report.html")
     sr.add_argument("--title", help="page title")
     sr.add_argument("--json", action="store_true")
