@@ -126,6 +126,8 @@ def _terms(H, src, tgt, p, cfg: PairConfig):
     inside = r <= 1.0
     qc = torch.where(inside[:, None], q, q / r.clamp_min(1e-12)[:, None])  # evaluate ψ inside Ω only
     _, Jt = tgt.forward_with_jacobian(qc)
+    with torch.no_grad():
+        regular = regular & regular_points(Jt)
     M = relative_metric(Jt @ JH, Js)
     D = symmetric_dirichlet(M, eps=cfg.eps) if cfg.energy == "iso" else conformal_energy(M)
     ok = inside & regular
@@ -195,7 +197,7 @@ def evaluate_pair(H, src, tgt, P: np.ndarray, Q_xyz: np.ndarray, *, samples: int
     target's normalised coordinates. ``heldout``: optional (P_h, Q_h_xyz) not
     used as constraints. Distortion with ε = 0 (the true symmetric Dirichlet, 4 at an isometry)
     over the samples that land inside Ω without a fold (folds are ``flipped_fraction``) where
-    the fitted source is regular (the rest is ``singular_fraction``).
+    both fitted maps are regular (the rest is ``singular_fraction``).
     """
     rng = np.random.default_rng(seed)
     p = torch.as_tensor(_sample_source(src, samples, rng), dtype=torch.float32)
@@ -207,9 +209,9 @@ def evaluate_pair(H, src, tgt, P: np.ndarray, Q_xyz: np.ndarray, *, samples: int
     Js = src.jacobian(p)
     M = relative_metric(Jt @ JH, Js)
     det = torch.linalg.det(JH)
-    regular = regular_points(Js)
-    # folded samples are counted by flipped_fraction, not averaged; samples where the fitted
-    # source φ is (nearly) singular have no tangent frame and are counted by singular_fraction
+    regular = regular_points(Js) & regular_points(Jt)
+    # folded samples are counted by flipped_fraction, not averaged; samples where a fitted
+    # map (φ at p or ψ at H(p)) is (nearly) singular have no tangent frame: singular_fraction
     valid = inside & (det > 0) & regular
     d_iso = symmetric_dirichlet(M, eps=0.0)[valid].double().numpy()
     s = singular_values(M)[valid].double().numpy()
