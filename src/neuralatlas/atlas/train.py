@@ -226,7 +226,9 @@ def fit_atlas(shapes: Sequence[Shape], config: Optional[AtlasConfig] = None, *, 
         pools.append(torch.as_tensor(np.c_[P, config.alpha * N], dtype=torch.float32, device=dev))
     model = AtlasModel(_spec(config, len(shapes)), generator=gen).to(dev)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr)
-    budget = StepBudget(steps=config.steps, budget_s=config.budget_s, final_ratio=config.final_lr_ratio)
+    # plan the step count from 50 steps, not 10: the first steps (φ collapsed to a point, cold caches) are slow
+    budget = StepBudget(steps=config.steps, budget_s=config.budget_s, final_ratio=config.final_lr_ratio,
+                        calibration_steps=50)
     history: list[dict] = []
     step, skipped, t0 = 0, 0, time.perf_counter()
     log_every = 50
