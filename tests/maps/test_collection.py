@@ -79,6 +79,11 @@ def test_ground_truth_correspondence_is_recovered(shapes):
     col, Vs = shapes["col"], shapes["V"]
     ids = np.arange(0, 642, 5)
     m = col.meta["metrics"]
+    # the cut landmarks (k1, k2, k3, k2 around the boundary) stay on the circle of the common domain
+    nl = col.meta["keypoints"]["landmarks"]
+    assert nl == 4 and np.allclose(np.linalg.norm(col.C[:nl], axis=1), 1.0, atol=1e-6)
+    for i in range(3):
+        assert np.abs(col.from_common(i, col.C) - col.P[i]).max() < 0.08  # soft constraint (λ_C), 150 steps
     for key, r in m["pairs"].items():
         assert r["flipped_fraction"] == 0.0, key
         assert r["keypoint_error_rel"] < 0.03, key
@@ -153,6 +158,10 @@ def test_save_load_and_corrupted_files(shapes, tmp_path):
     uv = np.random.default_rng(0).uniform(-0.5, 0.5, (30, 2))
     assert np.abs(again.transfer_uv(2, 0, uv) - col.transfer_uv(2, 0, uv)).max() < 1e-9
     assert again.meta["metrics"]["pairs"].keys() == col.meta["metrics"]["pairs"].keys()
+    from neuralatlas.cli.report import write_report_for
+
+    html = write_report_for(again, tmp_path / "report")
+    assert html.stat().st_size > 20_000 and "Cycle-consistent collection" in html.read_text()
     # truncated file
     bad = tmp_path / "bad" / "collection.npz"
     bad.parent.mkdir()

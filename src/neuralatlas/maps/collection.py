@@ -630,7 +630,7 @@ def _constraints(maps: Sequence[NeuralSurfaceMap], keypoints: Optional[Sequence[
     """Per shape the constraint pre-images (landmarks first), the landmark count, and cut warnings."""
     k = len(maps)
     lms = [landmark_constraints(m.surface) for m in maps]
-    nl = {len(c) for _, c in lms}
+    nl = {L.shape[0] for L, _ in lms}  # rows on the boundary: the cut keypoints k₁…k_n, k_{n−1}…k₂
     if len(nl) != 1:
         raise NeuralAtlasError(f"the shapes were cut through different numbers of keypoints "
                                f"({', '.join(str(len(c)) for _, c in lms)})")

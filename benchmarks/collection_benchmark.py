@@ -1,0 +1,158 @@
+"""Benchmark: cycle-consistent collections of the SHREC'07 teddy_1..4 and ant_1..4 (issue 5).
+
+    .venv/bin/python benchmarks/collection_benchmark.py [--budget 240] [--fit-budget 30] [--baseline-budget S]
+                                                        [--samples 50000] [--collections teddy ant]
+
+Every shape is cut through the same ordered keypoints (closed shapes; the cut
+keypoints land at equal angles on every disk), fit with the fast preset, and
+the collection is optimised with the remaining constraint keypoints; every other
+SHREC keypoint is held out and only measured, for all k(k−1) ordered pairs.
+
+* teddy: cut through rows 22, 7, 12, 13, 9, 23 (ear, hand, foot, foot, hand, ear),
+  constraints 0, 15, 16, 21 (as the pair benchmark).
+* ant: cut through the nine extremities in order around the body, rows 0, 2, 4, 6,
+  20, 8, 10, 12, 14 (right antenna, right front/middle/hind leg tips, abdomen tip,
+  left hind/middle/front leg tips, left antenna), constraints 16, 18, 3, 9 (head,
+  thorax, right front hip, left hind hip). With all extremities on the cut no limb
+  can fall on different sides of it on two ants; ``inconsistent_keypoints`` warnings
+  are recorded (none expected).
+
+Baselines side by side: the k(k−1) independent pairwise maps (``map_surfaces``, each
+given ``--baseline-budget`` seconds, default the collection budget split over the
+pairs, i.e. the same total time) composed around every triangle i → j → l → i, and the
+proxy maps (one rotation per pair). The cost table times optimisation steps for
+k = 2, 3, 4 teddies with all pairs of ``shapes_per_step`` = 4 shapes and with 2.
+Writes benchmarks/results/collection.json, collection.md and collection_<name>.png.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+DATA = HERE.parent.parent / "shared" / "data" / "shrec07"
+SETS = {
+    "teddy": {"cut": [22, 7, 12, 13, 9, 23], "constraints": [0, 15, 16, 21]},
+    "ant": {"cut": [0, 2, 4, 6, 20, 8, 10, 12, 14], "constraints": [16, 18, 3, 9]},
+}
+
+
+def _subset(vts: Path, rows: list[int], out: Path) -> Path:
+    lines = vts.read_text().splitlines()
+    out.write_text("\n".join(lines[i] for i in rows) + "\n")
+    return out
+
+
+def run_set(name: str, a, tmp: Path) -> tuple[dict, list]:
+    import neuralatlas as na
+    from neuralatlas.io.keypoints import read_keypoints
+    from neuralatlas.maps import fit_surface_map, preset
+    from neuralatlas.maps.collection import collection_preset, map_collection, render_collection
+
+    spec = SETS[name]
+    shapes = [f"{name}_{i}" for i in range(1, 5)]
+    n_kp = len((DATA / f"{shapes[0]}.vts").read_text().splitlines())
+    held = [i for i in range(n_kp) if i not in spec["cut"] + spec["constraints"]]
+    maps, kps, hos = [], [], []
+    t0 = time.perf_counter()
+    for s in shapes:
+        vts = DATA / f"{s}.vts"
+        surf = na.prepare(DATA / f"{s}.obj", cut_through=_subset(vts, spec["cut"], tmp / f"{s}_cut.vts"))
+        maps.append(fit_surface_map(surf, preset("fast", budget_s=a.fit_budget)))
+        kps.append(read_keypoints(_subset(vts, spec["cut"] + spec["constraints"], tmp / f"{s}_kp.vts")))
+        hos.append(read_keypoints(_subset(vts, held, tmp / f"{s}_held.vts")))
+    fit_s = time.perf_counter() - t0
+    load_before = os.getloadavg()
+    col = map_collection(maps, kps, collection_preset("fast", budget_s=a.budget), heldout=hos, baseline="pairwise",
+                         baseline_budget_s=a.baseline_budget, names=shapes, samples=a.samples)
+    load_after = os.getloadavg()
+    png = render_collection(col, HERE / "results" / f"collection_{name}.png")
+    m = col.meta["metrics"]
+    return {"collection": name, "shapes": shapes, "cut": spec["cut"], "constraints": spec["constraints"],
+            "heldout": held, "fit_budget_s": a.fit_budget, "fit_seconds": round(fit_s, 1), "budget_s": a.budget,
+            "warnings": col.meta["warnings"], "metrics": m, "png": str(png.relative_to(HERE.parent)),
+            "load_average": [list(load_before), list(load_after)]}, maps
+
+
+def cost_table(maps, steps: int) -> list[dict]:
+    """Seconds per step for k = 2, 3, 4 shapes (all pairs of ≤ 4 shapes per step, and 2 shapes per step)."""
+    from neuralatlas.maps.collection import collection_preset, optimize_collection
+
+    rows = []
+    for k in (2, 3, 4):
+        for sps in (4, 2):
+            if sps > k and sps != 4:
+                continue
+            P = [m.surface.UV[:0] for m in maps[:k]]  # no keypoints: the cost of D, B, G only
+            la = os.getloadavg()
+            _, _, info = optimize_collection(maps[:k], P, 0, collection_preset("fast", steps=steps,
+                                                                               shapes_per_step=sps))
+            rows.append({"k": k, "shapes_per_step": info["shapes_per_step"], "pairs_per_step": info["pairs_per_step"],
+                         "seconds_per_step": round(info["seconds"] / steps, 4), "load_average": la[0]})
+    return rows
+
+
+def _f(v, fmt):
+    return "–" if v is None else format(v, fmt)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--budget", type=float, default=240.0)
+    ap.add_argument("--fit-budget", type=float, default=30.0)
+    ap.add_argument("--baseline-budget", type=float, default=None)
+    ap.add_argument("--samples", type=int, default=50_000)
+    ap.add_argument("--cost-steps", type=int, default=30)
+    ap.add_argument("--collections", nargs="+", default=["teddy", "ant"], choices=list(SETS))
+    a = ap.parse_args()
+    (HERE / "results").mkdir(exist_ok=True)
+    tmp = Path(tempfile.mkdtemp())
+    results, cost = [], None
+    for name in a.collections:
+        r, maps = run_set(name, a, tmp)
+        results.append(r)
+        if name == "teddy" and a.cost_steps:
+            cost = cost_table(maps, a.cost_steps)
+        print(f"done {name}", flush=True)
+    lines = [f"Collections of four SHREC'07 shapes (fast preset, budget {a.budget:.0f} s for the collection; "
+             f"fit budget {a.fit_budget:.0f} s per shape; figures are means over the 12 ordered pairs; cycle errors "
+             "over the 4 triangles i → j → l → i, 2000 points each, relative to the bounding-box diagonal).", "",
+             "| collection | maps | seconds | D_iso median | flipped % | keypoint err | held-out err | cycle err max "
+             "| cycle err mean |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        m = r["metrics"]
+        for label, x in (("ours (collection)", m), ("pairwise, composed", m["baselines"].get("pairwise")),
+                         ("proxy (rotations)", m["baselines"]["proxy"])):
+            if x is None:
+                continue
+            secs = x.get("seconds")
+            lines.append(f"| {r['collection']} | {label} | {_f(secs, '.0f')} | {_f(x.get('d_iso_median'), '.3f')} | "
+                         f"{_f(100 * x['flipped_fraction'] if x.get('flipped_fraction') is not None else None, '.3f')} | "
+                         f"{_f(x.get('keypoint_error_rel'), '.4f')} | {_f(x.get('heldout_keypoint_error_rel'), '.4f')} | "
+                         f"{_f(x.get('cycle_error_rel_max'), '.2e')} | {_f(x.get('cycle_error_rel_mean'), '.2e')} |")
+        lines.append("")
+    for r in results:
+        lines.append(f"{r['collection']}: load average (1, 5, 15 min) before/after the collection "
+                     f"{[round(x, 1) for x in r['load_average'][0]]} / {[round(x, 1) for x in r['load_average'][1]]}; "
+                     f"{r['metrics']['iterations']} steps; pairwise maps {_f(r['metrics']['baselines']['pairwise'].get('budget_s_per_pair'), '.1f')} s each; "
+                     f"warnings: {r['warnings'] or 'none'}")
+    if cost:
+        lines += ["", "Cost per step (teddies, no keypoints, batch 2048): shapes evaluated per step = min(k, "
+                  "shapes_per_step), each φ_i ∘ g_i evaluated once and shared by all pairs that use it.", "",
+                  "| k | shapes per step | pairs per step | seconds per step | load average |", "|---|---|---|---|---|"]
+        for c in cost:
+            lines.append(f"| {c['k']} | {c['shapes_per_step']} | {c['pairs_per_step']} | {c['seconds_per_step']:.3f} | "
+                         f"{c['load_average']:.1f} |")
+    table = "\n".join(lines)
+    print(table)
+    (HERE / "results" / "collection.json").write_text(json.dumps({"results": results, "cost": cost,
+                                                                  "args": vars(a)}, indent=1, default=str))
+    (HERE / "results" / "collection.md").write_text(table + "\n")
+
+
+if __name__ == "__main__":
+    main()
