@@ -53,11 +53,14 @@ class PairConfig:
     steps: Optional[int] = None
     batch_size: int = 2048
     boundary_samples: int = 256
-    lr: float = 1e-3
+    lr: float = 3e-3
     lr_final_ratio: float = 0.05
-    # Measured on teddy_1 → teddy_2 (60 s): λ_C 1e3 / λ_inv 1e2 at lr 1e-3 folded 5 % of the
-    # samples; λ_C 1e2 / λ_inv 1e5 gave no fold. The paper preset keeps the paper's weights.
-    keypoint_weight: float = 1e2     # λ_C
+    # Measured on teddy_1 → teddy_2 (600 steps, consistent cut): lr 3e-3 with λ_C 1e3 gave
+    # D_iso mean 9.7 and held-out error 0.0554 (proxy 14.7 / 0.0566); lr 1e-3 or 3e-4 left
+    # D_iso at 10.2 / 15.0, lr 1e-2 at 13.6, λ_C 1e2 kept the keypoints 0.08 off, λ_C 1e4
+    # raised D_iso to 14.3. λ_inv 1e5 (not the paper's 1e2) because λ_inv 1e2 at this learning
+    # rate folded 5 % of the samples. The paper preset keeps the paper's weights.
+    keypoint_weight: float = 1e3     # λ_C
     boundary_weight: float = 1e4     # λ_B
     fold_weight: float = 1e5         # λ_inv
     eps: float = 0.01
