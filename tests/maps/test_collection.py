@@ -71,8 +71,8 @@ def test_cycles_close_to_numerical_precision(shapes):
     uv = col.maps[0].surface.sample_surface(300, seed=3).uv * 0.9
     via = col.transfer_uv(1, 2, col.transfer_uv(0, 1, uv))
     assert np.abs(via - col.transfer_uv(0, 2, uv)).max() < 1e-8
-    # the pairwise proxies (a rotation per pair) are not consistent: the cycle error is measurable
-    assert m["baselines"]["proxy"]["cycle_error_rel_mean"] > 100 * m["cycle_error_rel_mean"]
+    # clamped into the disk after each map (what transfer does) only points in the boundary sliver move
+    assert m["cycle_error_rel_p99"] < 1e-4
 
 
 def test_ground_truth_correspondence_is_recovered(shapes):

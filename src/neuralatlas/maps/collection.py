@@ -41,6 +41,15 @@ shapes and all unordered pairs {i, j} ⊂ S, so a step costs |S| evaluations of
 * B = λ_B E_{|u|=1} (|g_i(u)| − 1)² (Eq. 5) plus λ_B (|g_i(u)| − 1)²₊ at the samples;
 * G = λ_inv E fold_barrier(J_{g_i}) (Eq. 6).
 
+Gauge. The pairwise maps only depend on g_j ∘ g_i⁻¹, so the common domain is defined up
+to a diffeomorphism σ of the disk (g_i → g_i ∘ σ for all i changes no F_{i→j}). Left free,
+the optimiser exploits it: contracting every g_i towards the least distorted parts of the
+shapes lowers the *sampled* distortion without changing any map (measured on SHREC ants:
+after 60 steps 42 % of ant_1 had no pre-image in the common disk). With ``fix_reference``
+(the default) h_0 stays the identity, so Ω_c = Ω_0 and the samples are uniform on shape 0's
+disk; the objective still sums the distortion of all pairs, and no pair is routed through
+shape 0 (F_{i→j} = φ_j ∘ g_j ∘ g_i⁻¹ ∘ φ_i⁻¹ for every i, j).
+
 Weights, energy, learning rate and network come from a
 :class:`~neuralatlas.maps.surface_to_surface.PairConfig`; the loss of a pair is
 averaged over pairs and the per-shape terms over shapes, so for k = 2 the
@@ -80,7 +89,7 @@ from .parametrize import regular_points
 from .planar import PlanarMapConfig, ResidualPlanarMap
 from .schedule import StepBudget, finite_gradients
 from .surface_map import NeuralSurfaceMap
-from .surface_to_surface import CompositeMap, PairConfig, evaluate_pair, fit_rotation, pair_preset
+from .surface_to_surface import CompositeMap, PairConfig, _sample_source, evaluate_pair, fit_rotation, pair_preset
 
 __all__ = ["CollectionConfig", "collection_preset", "forward_with_jacobian", "DomainInverse", "InducedPairMap", "SurfaceCollection",
            "optimize_collection", "map_collection", "evaluate_collection", "cycle_errors", "render_collection",
@@ -101,12 +110,14 @@ class CollectionConfig:
 
     ``pair``: energy, budget, steps, batch size (common-domain samples per step), learning
     rate and the weights λ_C, λ_B, λ_inv; ``shapes_per_step``: shapes drawn per step (all
-    their pairs are used); ``inverse_grid``: table resolution of :class:`DomainInverse`;
+    their pairs are used); ``fix_reference``: keep h_0 = id, i.e. the common domain is shape
+    0's disk (fixes the gauge, see the module docstring); ``inverse_grid``: table resolution of :class:`DomainInverse`;
     ``newton_iterations`` / ``newton_tol``: its Newton iterations and residual tolerance.
     """
 
     pair: PairConfig = field(default_factory=PairConfig)
     shapes_per_step: int = 4
+    fix_reference: bool = True
     inverse_grid: int = 192
     newton_iterations: int = 20
     newton_tol: float = 1e-10
@@ -438,11 +449,16 @@ def optimize_collection(maps: Sequence[NeuralSurfaceMap], P: Sequence[np.ndarray
     for m in maps:
         for q in m.parameters():
             q.requires_grad_(False)
-    fixed = torch.as_tensor(P[0][:n_landmarks], dtype=torch.float32)
-    init = np.mean([P[i][n_landmarks:] @ R[i] for i in range(k)], axis=0) if K > n_landmarks else np.zeros((0, 2))
+    if cfg.fix_reference:  # Ω_c = Ω_0: the common points are shape 0's keypoints
+        fixed = torch.as_tensor(P[0], dtype=torch.float32)
+        init = np.zeros((0, 2))
+    else:
+        fixed = torch.as_tensor(P[0][:n_landmarks], dtype=torch.float32)
+        init = np.mean([P[i][n_landmarks:] @ R[i] for i in range(k)], axis=0) if K > n_landmarks else np.zeros((0, 2))
     free = torch.nn.Parameter(torch.as_tensor(init, dtype=torch.float32))
+    trained = list(range(1, k)) if cfg.fix_reference else list(range(k))
     Pt = [torch.as_tensor(x, dtype=torch.float32) for x in P]
-    params = [q for gi in g for q in gi.h.parameters()] + [free]
+    params = [q for gi in (g[1:] if cfg.fix_reference else g) for q in gi.h.parameters()] + [free]
     opt = torch.optim.Adam(params, lr=pc.lr)
     s = min(k, cfg.shapes_per_step)
     energy = (lambda M: symmetric_dirichlet(M, eps=pc.eps)) if pc.energy == "iso" else conformal_energy
@@ -453,23 +469,33 @@ def optimize_collection(maps: Sequence[NeuralSurfaceMap], P: Sequence[np.ndarray
         for grp in opt.param_groups:
             grp["lr"] = pc.lr * budget.scale(step)
         S = sorted(rng.choice(k, size=s, replace=False).tolist())
-        u = torch.as_tensor(_uniform_disk(pc.batch_size, rng), dtype=torch.float32)
+        if cfg.fix_reference:  # samples uniform on S_0 by area (as the pair samples its source)
+            u = torch.as_tensor(_sample_source(maps[0], pc.batch_size, rng), dtype=torch.float32)
+        else:
+            u = torch.as_tensor(_uniform_disk(pc.batch_size, rng), dtype=torch.float32)
         t = 2 * np.pi * rng.random(pc.boundary_samples)
         ub = torch.as_tensor(np.c_[np.cos(t), np.sin(t)], dtype=torch.float32)
         terms = {i: _shape_terms(g[i], maps[i], u) for i in S}
+        # u's density is a_ref (area factor of the reference: 1 on Ω_c, a_0 with fix_reference)
+        ref = terms[0]["area"] if 0 in terms else (_shape_terms(g[0], maps[0], u)["area"] if cfg.fix_reference
+                                                   else None)
         Ds = []
         for i, j in itertools.combinations(S, 2):
             a, b = terms[i], terms[j]
             D = energy(relative_metric(b["J"], a["J"]))
             ok = a["ok"] & b["ok"]
             w = 0.5 * (a["area"] + b["area"])
+            if ref is not None:
+                w = w / ref.clamp_min(1e-12)
+            w = (w / w[ok].mean().clamp_min(1e-12)).clamp(max=10.0) if ok.any() else w
             Ds.append(torch.where(ok, w * D.clamp(max=1e6), torch.zeros_like(D)).mean())
         D = torch.stack(Ds).mean()
-        G = torch.stack([terms[i]["fold"] for i in S]).mean()
-        out = torch.stack([terms[i]["out"] for i in S]).mean()
-        B = torch.stack([((g[i](ub).norm(dim=1) - 1.0) ** 2).mean() for i in S]).mean()
+        St = [i for i in S if i in trained]
+        G = torch.stack([terms[i]["fold"] for i in St]).mean()
+        out = torch.stack([terms[i]["out"] for i in St]).mean()
+        B = torch.stack([((g[i](ub).norm(dim=1) - 1.0) ** 2).mean() for i in St]).mean()
         Cfull = torch.cat([fixed, free])
-        C = (torch.stack([((g[i](Cfull) - Pt[i]) ** 2).sum() for i in range(k)]).mean() if K
+        C = (torch.stack([((g[i](Cfull) - Pt[i]) ** 2).sum() for i in trained]).mean() if K
              else torch.zeros(()))
         loss = D + pc.fold_weight * G + pc.boundary_weight * (B + out) + pc.keypoint_weight * C
         if not torch.isfinite(loss):
