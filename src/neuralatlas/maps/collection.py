@@ -31,13 +31,17 @@ shapes and all unordered pairs {i, j} ⊂ S, so a step costs |S| evaluations of
 
       ∫_{S_i} D(F_{i→j}) + ∫_{S_j} D(F_{j→i}) = ∫_{Ω_c} (a_i(u) + a_j(u)) D(G_ij(u)) du,
 
-  a_i = √det(J_iᵀJ_i) the area factor of φ_i ∘ g_i: the samples are weighted by
-  (a_i / ā_i + a_j / ā_j) / 2 (batch means ā, no gradient through the weights).
+  a_i = √det(J_iᵀJ_i) the area factor of φ_i ∘ g_i. With the gauge fixed (below) the
+  samples u are uniform on S_0 by area (density ∝ a_0), so they are weighted by
+  (a_i + a_j) / (2 a_0), normalised to mean 1 over the batch and clipped at 10 (variance
+  control where one shape is far more stretched than shape 0); without it u is uniform on
+  the disk and the weights are (a_i + a_j) / 2. No gradient flows through the weights.
   Samples where g_i leaves Ω_i or φ_i is singular are masked, as in the pair.
 * C = λ_C Σ_k |g_i(c_k) − P_{i,k}|² (Eq. 7) for every shape: keypoint k of every
-  shape lands at the *same* common point c_k. The c_k of the cut landmarks are
-  fixed on the circle (the cut puts landmark k at the same angle on every disk);
-  the c_k of interior keypoints are optimised too, starting at mean_i R_iᵀ P_{i,k}.
+  shape lands at the *same* common point c_k. With the gauge fixed c_k = P_{0,k};
+  otherwise the c_k of the cut landmarks are fixed on the circle (the cut puts landmark
+  k at the same angle on every disk) and those of interior keypoints are optimised too,
+  starting at mean_i R_iᵀ P_{i,k}.
 * B = λ_B E_{|u|=1} (|g_i(u)| − 1)² (Eq. 5) plus λ_B (|g_i(u)| − 1)²₊ at the samples;
 * G = λ_inv E fold_barrier(J_{g_i}) (Eq. 6).
 
@@ -46,8 +50,8 @@ to a diffeomorphism σ of the disk (g_i → g_i ∘ σ for all i changes no F_{i
 the optimiser exploits it: contracting every g_i towards the least distorted parts of the
 shapes lowers the *sampled* distortion without changing any map (measured on SHREC ants:
 after 60 steps 42 % of ant_1 had no pre-image in the common disk). With ``fix_reference``
-(the default) h_0 stays the identity, so Ω_c = Ω_0 and the samples are uniform on shape 0's
-disk; the objective still sums the distortion of all pairs, and no pair is routed through
+(the default) h_0 stays the identity, so Ω_c = Ω_0 and the samples are uniform on S_0 by
+area; the objective still sums the distortion of all pairs, and no pair is routed through
 shape 0 (F_{i→j} = φ_j ∘ g_j ∘ g_i⁻¹ ∘ φ_i⁻¹ for every i, j).
 
 Weights, energy, learning rate and network come from a
