@@ -74,7 +74,6 @@ from __future__ import annotations
 import copy
 import itertools
 import logging
-import math
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
