@@ -177,8 +177,10 @@ def render_density(atlas, path: str | Path, *, resolution: int = 256, texture: O
 
 
 def render_shapes(meshes: Sequence[AtlasMesh], path: str | Path, *, texture: Optional[np.ndarray] = None,
-                  max_faces: int = 30_000) -> Path:
-    """PNG: every shape's mesh with the shared-domain texture (flat Lambert shading, two views)."""
+                  max_faces: int = 30_000, up: str = "y") -> Path:
+    """PNG: every shape's mesh with the shared-domain texture (flat Lambert shading, front and back views).
+
+    ``up``: the vertical axis (``"y"``, the OBJ convention, or ``"z"``)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -187,7 +189,8 @@ def render_shapes(meshes: Sequence[AtlasMesh], path: str | Path, *, texture: Opt
 
     tex = texture if texture is not None else checkerboard()
     n = len(meshes)
-    fig = plt.figure(figsize=(3.2 * n, 6.4))
+    fig = plt.figure(figsize=(3.6 * n, 7.0))
+    axis = {"x": 0, "y": 1, "z": 2}[up]
     for k, m in enumerate(meshes):
         F = m.F
         if len(F) > max_faces:
@@ -198,13 +201,17 @@ def render_shapes(meshes: Sequence[AtlasMesh], path: str | Path, *, texture: Opt
         fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-12)
         col = sample_texture(tex, m.UV[F].mean(axis=1))
+        perm = [(axis + 1) % 3, (axis + 2) % 3, axis]  # plot with the up axis as matplotlib's z
+        tri_p, fn_p, c_p = tri[..., perm], fn[:, perm], c[perm]
         for row, (elev, azim) in enumerate(((20, -60), (20, 120))):
             ax = fig.add_subplot(2, n, row * n + k + 1, projection="3d")
             view = np.array([np.cos(np.radians(elev)) * np.cos(np.radians(azim)),
                              np.cos(np.radians(elev)) * np.sin(np.radians(azim)), np.sin(np.radians(elev))])
-            shade = 0.35 + 0.65 * np.abs(fn @ view)
-            ax.add_collection3d(Poly3DCollection(tri, facecolors=col * shade[:, None], edgecolors="none"))
-            ax.set_xlim(c[0] - r, c[0] + r); ax.set_ylim(c[1] - r, c[1] + r); ax.set_zlim(c[2] - r, c[2] + r)
+            shade = 0.35 + 0.65 * np.abs(fn_p @ view)
+            ax.add_collection3d(Poly3DCollection(tri_p, facecolors=col * shade[:, None], edgecolors="none"))
+            ax.set_xlim(c_p[0] - r, c_p[0] + r); ax.set_ylim(c_p[1] - r, c_p[1] + r)
+            ax.set_zlim(c_p[2] - r, c_p[2] + r)
+            ax.set_box_aspect((1, 1, 1))
             ax.view_init(elev=elev, azim=azim)
             ax.set_axis_off()
             if row == 0:
