@@ -119,10 +119,13 @@ def main() -> None:
             cost = cost_table(maps, a.cost_steps)
         print(f"done {name}", flush=True)
     lines = [f"Collections of four SHREC'07 shapes (fast preset, budget {a.budget:.0f} s for the collection; "
-             f"fit budget {a.fit_budget:.0f} s per shape; figures are means over the 12 ordered pairs; cycle errors "
-             "over the 4 triangles i → j → l → i, 2000 points each, relative to the bounding-box diagonal).", "",
-             "| collection | maps | seconds | D_iso median | flipped % | keypoint err | held-out err | cycle err max "
-             "| cycle err mean |", "|---|---|---|---|---|---|---|---|---|"]
+             f"fit budget {a.fit_budget:.0f} s per shape; {a.samples} samples per pair; figures are means over the 12 "
+             "ordered pairs; cycle errors over the 4 triangles i → j → l → i, 2000 points each, relative to the "
+             "bounding-box diagonal, with each image clamped into the disk as `transfer` does, and without "
+             "clamping (the composition of the maps alone); outside % = source samples sent outside the target "
+             "disk).", "",
+             "| collection | maps | seconds | D_iso median | flipped % | outside % | keypoint err | held-out err "
+             "| cycle err max | cycle err mean | cycle err max, unclamped |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         m = r["metrics"]
         for label, x in (("ours (collection)", m), ("pairwise, composed", m["baselines"].get("pairwise")),
@@ -132,8 +135,10 @@ def main() -> None:
             secs = x.get("seconds")
             lines.append(f"| {r['collection']} | {label} | {_f(secs, '.0f')} | {_f(x.get('d_iso_median'), '.3f')} | "
                          f"{_f(100 * x['flipped_fraction'] if x.get('flipped_fraction') is not None else None, '.3f')} | "
+                         f"{_f(100 * x['outside_fraction'] if x.get('outside_fraction') is not None else None, '.1f')} | "
                          f"{_f(x.get('keypoint_error_rel'), '.4f')} | {_f(x.get('heldout_keypoint_error_rel'), '.4f')} | "
-                         f"{_f(x.get('cycle_error_rel_max'), '.2e')} | {_f(x.get('cycle_error_rel_mean'), '.2e')} |")
+                         f"{_f(x.get('cycle_error_rel_max'), '.2e')} | {_f(x.get('cycle_error_rel_mean'), '.2e')} | "
+                         f"{_f(x.get('cycle_error_rel_max_unclamped'), '.2e')} |")
         lines.append("")
     for r in results:
         lines.append(f"{r['collection']}: load average (1, 5, 15 min) before/after the collection "

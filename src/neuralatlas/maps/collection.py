@@ -576,7 +576,7 @@ def _keypoint_data(maps, keypoints, heldout):
 
 
 _MEANS = ("d_iso_median", "d_iso_mean", "d_conf_median", "flipped_fraction", "keypoint_error_rel",
-          "heldout_keypoint_error_rel", "coverage")
+          "heldout_keypoint_error_rel", "coverage", "outside_fraction")
 
 
 def _pair_figures(pairs: dict) -> dict:
@@ -642,7 +642,10 @@ def _baselines(maps, keypoints, P, cfg: CollectionConfig, *, baseline: str, budg
             secs += m["seconds"]
         out["pairwise"] = {"pairs": pairs, **_pair_figures(pairs), "seconds": round(secs, 3),
                            "budget_s_per_pair": pc.budget_s,
-                           **cycle_errors(maps, _pairwise_transfer(Hs), triangles(k), points=cycle_points)}
+                           **cycle_errors(maps, _pairwise_transfer(Hs), triangles(k), points=cycle_points),
+                           "cycle_error_rel_max_unclamped": cycle_errors(
+                               maps, _pairwise_transfer(Hs), triangles(k), points=cycle_points,
+                               clamp=False)["cycle_error_rel_max"]}
     if not proxy_pairs:
         for i, j in itertools.permutations(range(k), 2):
             proxy_pairs[f"{i}->{j}"] = evaluate_pair(proxyH[(i, j)], maps[i], maps[j],
