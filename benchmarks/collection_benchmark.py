@@ -84,9 +84,7 @@ def cost_table(maps, steps: int) -> list[dict]:
 
     rows = []
     for k in (2, 3, 4):
-        for sps in (4, 2):
-            if sps > k and sps != 4:
-                continue
+        for sps in sorted({min(k, 4), 2}, reverse=True):
             P = [m.surface.UV[:0] for m in maps[:k]]  # no keypoints: the cost of D, B, G only
             la = os.getloadavg()
             _, _, info = optimize_collection(maps[:k], P, 0, collection_preset("fast", steps=steps,
