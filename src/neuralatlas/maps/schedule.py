@@ -1,8 +1,11 @@
 """The step budget and learning-rate schedule shared by every optimisation loop.
 
-A budget in seconds becomes a step count after ``calibration_steps`` steps
-(so the schedule depends only on the step number, and a run with a fixed
-``steps`` is reproducible); the loop also stops once the budget is spent.
+With a fixed ``steps`` the schedule depends only on the step number, so the
+run is reproducible. With a time budget the schedule follows the elapsed
+fraction of the budget and the loop stops when the budget is spent: a plan
+made from the first steps' speed ended runs at a quarter of their budget when
+the machine was busy at the start (43 of ~2,500 steps of a 180 s map on a
+loaded CPU). ``total`` is then only an estimate, kept for progress bars.
 The learning rate follows a cosine from 1 to ``final_ratio`` (a factor).
 """
 from __future__ import annotations
@@ -35,22 +38,28 @@ class StepBudget:
         return self.elapsed0 + time.perf_counter() - self.t0
 
     def done(self, step: int) -> bool:
-        """True when the planned steps are done or (for a time budget) the budget is spent."""
+        """True when the fixed steps are done or (for a time budget) the budget is spent."""
         if step == 1 and self._t1 is None:
             self._t1 = time.perf_counter()
-        if self.total is None and step >= self.calibration_steps:
+        if self.fixed:
+            return step >= self.total
+        if step >= self.calibration_steps:
             per = (time.perf_counter() - (self._t1 or self.t0)) / max(step - 1, 1)
             self.total = step + max(0, int((self.budget_s - self.elapsed()) / max(per, 1e-6)))
-        if self.total is not None and step >= self.total:
-            return True
-        if not self.fixed and self.elapsed() > self.budget_s:
+        if self.elapsed() > self.budget_s:
             self.stop_reason = "budget"
             return True
         return False
 
+    def fraction(self, step: int) -> float:
+        """Progress in [0, 1]: ``step / steps`` for fixed steps, elapsed / budget otherwise."""
+        if self.fixed:
+            return min(step / self.total, 1.0) if self.total else 1.0
+        return min(self.elapsed() / self.budget_s, 1.0) if self.budget_s > 0 else 1.0
+
     def scale(self, step: int) -> float:
         """Cosine factor for the learning rate at ``step``."""
-        frac = min(step / self.total, 1.0) if self.total else 0.0
+        frac = self.fraction(step)
         return self.final_ratio + (1 - self.final_ratio) * 0.5 * (1 + math.cos(math.pi * frac))
 
 
