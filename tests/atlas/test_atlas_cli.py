@@ -28,6 +28,20 @@ def test_atlas_and_atlas_eval_json(tmp_path, capsys):
     for k in ("chamfer", "emd", "normal_chamfer", "normal_emd", "correspondence_l2"):
         assert isinstance(ev[k], float) and np.isfinite(ev[k])
     assert [r["shape"] for r in ev["per_shape"]] == ["a", "b"] and len(ev["pairs"]) == 2
+    # transfer through the atlas (q = φ_b(ψ_a(p))), shapes by index or name, same JSON as maps
+    rc = main(["transfer", str(out), "--from", "0", "--to", "b", "--points", str(tmp_path / "a.vts"), "--json"])
+    assert rc == 0
+    tr = json.loads(capsys.readouterr().out)
+    from neuralatlas.atlas.result import SurfaceAtlas, transfer_keypoints
+    from neuralatlas.io.keypoints import read_keypoints
+
+    ref = transfer_keypoints(SurfaceAtlas.load(out), 0, 1, read_keypoints(tmp_path / "a.vts"))
+    assert (tr["from"], tr["to"]) == (0, 1) and len(tr["points"]) == 2
+    for got, want in zip(tr["points"], ref):
+        assert np.allclose(got["xyz"], want["xyz"]) and got["face"] == want["face"]
+        assert abs(sum(got["barycentric"]) - 1) < 1e-6
+    assert main(["transfer", str(out), "--points", str(tmp_path / "a.vts")]) == 2
+    assert "give --from I and --to J" in capsys.readouterr().err
 
 
 def test_atlas_errors_are_one_line(tmp_path, capsys):

@@ -311,6 +311,10 @@ def cmd_transfer(args: argparse.Namespace) -> int:
 
     if is_collection(args.map):  # a collection folder: --from I --to J (cli/collection.py)
         return transfer_from_collection(args)
+    from ..io.npzfile import read_meta
+
+    if read_meta(args.map).get("kind") == "surface_atlas":  # q = φ_J(ψ_I(p))
+        return _transfer_atlas(args)
     pair = SurfacePair.load(args.map)
     if args.points is None and args.dense is None and args.texture_out is None:
         raise NeuralAtlasError("give --points FILE, --dense OUT.npz or --texture-out DIR")
@@ -329,6 +333,27 @@ def cmd_transfer(args: argparse.Namespace) -> int:
     if args.texture_out is not None:
         doc["texture"] = pair.transfer_texture(args.texture_out)
     if args.json or "points" not in doc:
+        _print_json(doc)
+    else:
+        for p in doc["points"]:
+            print(" ".join(f"{x:.9g}" for x in p["xyz"]))
+    return 0
+
+
+def _transfer_atlas(args: argparse.Namespace) -> int:
+    from ..atlas.result import SurfaceAtlas, transfer_keypoints
+    from ..errors import NeuralAtlasError
+    from ..io.keypoints import read_keypoints
+
+    atlas = SurfaceAtlas.load(args.map)
+    src, dst = getattr(args, "from_shape", None), getattr(args, "to_shape", None)
+    if src is None or dst is None:
+        raise NeuralAtlasError(f"{args.map} is an atlas of {len(atlas.shapes)} shapes: give --from I and --to J")
+    if args.points is None:
+        raise NeuralAtlasError("an atlas transfers --points FILE (--dense and --texture-out are for maps)")
+    i, j = atlas.shape_index(str(src)), atlas.shape_index(str(dst))
+    doc = {"from": i, "to": j, "points": transfer_keypoints(atlas, i, j, read_keypoints(args.points))}
+    if args.json:
         _print_json(doc)
     else:
         for p in doc["points"]:
