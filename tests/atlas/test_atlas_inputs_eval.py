@@ -1,5 +1,4 @@
 """Inputs (meshes of any topology, oriented clouds), clear errors, meshing and keypoints."""
-import struct
 
 import numpy as np
 import pytest

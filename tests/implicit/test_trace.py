@@ -1,5 +1,4 @@
 """Sphere tracing against ray maths, texture editing, normal mapping, renders of a mesh."""
-import math
 
 import numpy as np
 import pytest

@@ -37,7 +37,6 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from ..errors import NeuralAtlasError
 from ..io.keypoints import KeypointError, read_keypoints
 
 __all__ = ["PAPER_SHREC", "HEADLINE", "point_set_metrics", "emd_assignment", "evaluate_atlas",

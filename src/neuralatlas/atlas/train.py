@@ -28,7 +28,6 @@ squares), ``atlasnet2-1``, ``atlasnet2-10`` (learned point positions).
 from __future__ import annotations
 
 import logging
-import math
 import time
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Callable, Optional, Sequence

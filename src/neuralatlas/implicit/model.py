@@ -120,7 +120,6 @@ class ImplicitSurface:
         its corners' uv are predicted in that chart, so seams stay sharp.
         """
         from .sdf import marching_cubes_mesh
-        from .uv import predict_uv
 
         Vu, F = marching_cubes_mesh(self.networks["sdf"], resolution=resolution)
         if F.shape[0] == 0:

@@ -12,7 +12,6 @@ inside from outside is refused (:func:`check_sign`).
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 from typing import Callable, Optional
 
