@@ -36,9 +36,8 @@ def _shape_index(col, value: str, option: str) -> int:
 def transfer_from_collection(args: argparse.Namespace) -> int:
     """``transfer DIR --from I --to J --points FILE``: prints what the pairwise ``transfer`` prints."""
     from ..errors import NeuralAtlasError
-    from ..io.keypoints import read_keypoints
     from ..maps.collection import SurfaceCollection
-    from .main import _print_json
+    from .main import _transfer_with_pair
 
     col = SurfaceCollection.load(args.map)
     src, dst = getattr(args, "from_shape", None), getattr(args, "to_shape", None)
@@ -46,31 +45,7 @@ def transfer_from_collection(args: argparse.Namespace) -> int:
         raise NeuralAtlasError(f"{args.map} is a collection of {col.n_shapes} shapes: give --from I and --to J "
                                f"(0..{col.n_shapes - 1})")
     src, dst = _shape_index(col, str(src), "--from"), _shape_index(col, str(dst), "--to")
-    pair = col.pair(src, dst)
-    if args.points is None and getattr(args, "dense", None) is None and getattr(args, "texture_out", None) is None:
-        raise NeuralAtlasError("give --points FILE, --dense OUT.npz or --texture-out DIR")
-    doc = {"from": src, "to": dst}
-    if args.points is not None:
-        doc["points"] = pair.transfer(read_keypoints(args.points))
-    if getattr(args, "texture_out", None) is not None:
-        doc["texture"] = pair.transfer_texture(args.texture_out)
-    if getattr(args, "dense", None) is not None:
-        from ..io.npzfile import write_npz
-
-        c = pair.dense_correspondence()
-        write_npz(args.dense, kind="correspondence", version=1, arrays=c,
-                  descriptions={"source_vertex": "#N source input-vertex ids", "target_xyz": "#N by 3 target points "
-                                "(target's original coordinates)", "target_face": "#N target input-face ids",
-                                "target_vertices": "#N by 3 input-vertex ids of those faces",
-                                "barycentric": "#N by 3 barycentric coordinates w.r.t. target_vertices"},
-                  meta={"map": args.map, "from": src, "to": dst})
-        doc["dense"] = args.dense
-    if args.json or "points" not in doc:
-        _print_json(doc)
-    else:
-        for p in doc["points"]:
-            print(" ".join(f"{x:.9g}" for x in p["xyz"]))
-    return 0
+    return _transfer_with_pair(col.pair(src, dst), args, {"from": src, "to": dst})
 
 
 def _summary(m: dict) -> dict:

@@ -303,41 +303,49 @@ def _map_text(d: dict) -> str:
 
 
 def cmd_transfer(args: argparse.Namespace) -> int:
-    from ..errors import NeuralAtlasError
-    from ..io.keypoints import read_keypoints
-    from ..io.npzfile import write_npz
+    from ..io.npzfile import read_meta
     from ..maps.pair import SurfacePair
     from .collection import is_collection, transfer_from_collection
 
     if is_collection(args.map):  # a collection folder: --from I --to J (cli/collection.py)
         return transfer_from_collection(args)
-    from ..io.npzfile import read_meta
-
     if read_meta(args.map).get("kind") == "surface_atlas":  # q = φ_J(ψ_I(p))
         return _transfer_atlas(args)
-    pair = SurfacePair.load(args.map)
-    if args.points is None and args.dense is None and args.texture_out is None:
+    return _transfer_with_pair(SurfacePair.load(args.map), args, {})
+
+
+def _transfer_with_pair(pair, args: argparse.Namespace, doc: dict) -> int:
+    """--points / --dense / --texture-out through one pair map (also a collection's induced pair)."""
+    from ..errors import NeuralAtlasError
+    from ..io.keypoints import read_keypoints
+    from ..io.npzfile import write_npz
+
+    dense, texture_out = getattr(args, "dense", None), getattr(args, "texture_out", None)
+    if args.points is None and dense is None and texture_out is None:
         raise NeuralAtlasError("give --points FILE, --dense OUT.npz or --texture-out DIR")
-    doc = {}
     if args.points is not None:
         doc["points"] = pair.transfer(read_keypoints(args.points))
-    if args.dense is not None:
+    if dense is not None:
         c = pair.dense_correspondence()
-        write_npz(args.dense, kind="correspondence", version=1, arrays=c,
+        write_npz(dense, kind="correspondence", version=1, arrays=c,
                   descriptions={"source_vertex": "#N source input-vertex ids", "target_xyz": "#N by 3 target points "
                                 "(target's original coordinates)", "target_face": "#N target input-face ids",
                                 "target_vertices": "#N by 3 input-vertex ids of those faces",
                                 "barycentric": "#N by 3 barycentric coordinates w.r.t. target_vertices"},
-                  meta={"map": args.map})
-        doc["dense"] = args.dense
-    if args.texture_out is not None:
-        doc["texture"] = pair.transfer_texture(args.texture_out)
+                  meta={"map": args.map, **{k: v for k, v in doc.items() if k in ("from", "to")}})
+        doc["dense"] = dense
+    if texture_out is not None:
+        doc["texture"] = pair.transfer_texture(texture_out)
+    _print_transfer(doc, args)
+    return 0
+
+
+def _print_transfer(doc: dict, args: argparse.Namespace) -> None:
     if args.json or "points" not in doc:
         _print_json(doc)
     else:
         for p in doc["points"]:
             print(" ".join(f"{x:.9g}" for x in p["xyz"]))
-    return 0
 
 
 def _transfer_atlas(args: argparse.Namespace) -> int:
@@ -353,11 +361,7 @@ def _transfer_atlas(args: argparse.Namespace) -> int:
         raise NeuralAtlasError("an atlas transfers --points FILE (--dense and --texture-out are for maps)")
     i, j = atlas.shape_index(str(src)), atlas.shape_index(str(dst))
     doc = {"from": i, "to": j, "points": transfer_keypoints(atlas, i, j, read_keypoints(args.points))}
-    if args.json:
-        _print_json(doc)
-    else:
-        for p in doc["points"]:
-            print(" ".join(f"{x:.9g}" for x in p["xyz"]))
+    _print_transfer(doc, args)
     return 0
 
 
