@@ -28,9 +28,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data" / "shrec07"
-if not DATA.is_dir():
-    DATA = Path("/work/shared/data/shrec07")
+DATA = ROOT.parent / "shared" / "data" / "shrec07"   # default of --data: the shared data beside the checkout
 
 #: Table 1, SHREC columns: Chamfer, EMD, normal Chamfer, normal EMD, correspondence L2 (×10⁻²)
 PAPER = {
@@ -103,6 +101,7 @@ def _fmt(a, digits: int = 2) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--one", help=argparse.SUPPRESS)
+    ap.add_argument("--data", type=Path, default=DATA, help="folder with the SHREC'07 {name}_{k}.obj/.vts files")
     ap.add_argument("--collections", nargs="+", default=["teddy", "ant"])
     ap.add_argument("--shapes-per-collection", type=int, default=4)
     ap.add_argument("--single-shapes", type=int, default=1, help="shapes per collection fitted alone (default 1)")
@@ -127,7 +126,7 @@ def main(argv=None) -> int:
     rows = []
     t_all = time.perf_counter()
     for coll in args.collections:
-        files = [DATA / f"{coll}_{k}.obj" for k in range(1, args.shapes_per_collection + 1)]
+        files = [args.data / f"{coll}_{k}.obj" for k in range(1, args.shapes_per_collection + 1)]
         kps = [str(f.with_suffix(".vts")) for f in files]
         for method in args.methods:
             settings = []
