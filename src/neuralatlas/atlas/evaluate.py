@@ -102,16 +102,7 @@ def read_atlas_keypoints(atlas, files: Sequence[str | Path]) -> list[np.ndarray]
                             f"({', '.join(s.name for s in atlas.shapes)}); give one file per shape, in order")
     out, counts = [], []
     for f, sh in zip(files, atlas.shapes):
-        kp = read_keypoints(f)
-        if kp.points is not None:
-            P = sh.to_normalised(kp.points)
-        else:
-            if sh.kind != "mesh":
-                raise KeypointError(f"{f}: vertex-index keypoints need a mesh shape ({sh.name} is a point cloud)")
-            if kp.indices.max() >= len(sh.V):
-                raise KeypointError(f"{f}: vertex index {int(kp.indices.max())} out of range for {sh.name} "
-                                    f"({len(sh.V)} vertices)")
-            P = sh.V[kp.indices]
+        P = sh.keypoint_positions(read_keypoints(f), source=str(f))
         out.append(P)
         counts.append(len(P))
     if len(set(counts)) != 1:

@@ -74,6 +74,23 @@ class Shape:
     def to_normalised(self, X: np.ndarray) -> np.ndarray:
         return (np.asarray(X, dtype=np.float64) - self.center) / self.scale
 
+    def keypoint_positions(self, kp, *, source: str = "") -> np.ndarray:
+        """Normalised (K, 3) positions of keypoints given as points (file coordinates) or vertex ids.
+
+        ``source``: a prefix for error messages (e.g. the keypoint file's name).
+        """
+        from ..io.keypoints import KeypointError
+
+        if kp.points is not None:
+            return self.to_normalised(kp.points)
+        where = f"{source}: " if source else ""
+        if self.kind != "mesh":
+            raise KeypointError(f"{where}vertex-index keypoints need a mesh shape ({self.name} is a point cloud)")
+        if kp.indices.max() >= len(self.V):
+            raise KeypointError(f"{where}vertex index {int(kp.indices.max())} out of range for {self.name} "
+                                f"({len(self.V)} vertices)")
+        return self.V[kp.indices]
+
     def vertex_normals(self) -> np.ndarray:
         """Area-weighted unit vertex normals of a mesh (#V, 3)."""
         V, F = self.V, self.F

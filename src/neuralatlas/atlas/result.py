@@ -239,19 +239,9 @@ def transfer_keypoints(atlas: SurfaceAtlas, i, j, kp) -> list[dict]:
     """:func:`transfer_points` for a :class:`~neuralatlas.io.keypoints.Keypoints` of shape ``i``
     (vertex ids of i's mesh, ``x y z`` points or ``.vts`` rows, in i's input coordinates).
     ``i``/``j``: shape indices or names."""
-    from ..io.keypoints import KeypointError
-
     i, j = atlas.shape_index(i), atlas.shape_index(j)
     sh = atlas.shapes[i]
-    if kp.points is not None:
-        P = kp.points
-    else:
-        if sh.kind != "mesh":
-            raise KeypointError(f"vertex-index keypoints need a mesh shape ({sh.name} is a point cloud)")
-        if kp.indices.max() >= len(sh.V):
-            raise KeypointError(f"vertex index {int(kp.indices.max())} out of range for {sh.name} "
-                                f"({len(sh.V)} vertices)")
-        P = sh.to_input(sh.V[kp.indices])
+    P = kp.points if kp.points is not None else sh.to_input(sh.keypoint_positions(kp))
     return transfer_points(atlas, i, j, P)
 
 
