@@ -743,12 +743,9 @@ def render_collection(col: SurfaceCollection, path: str | Path, *, squares: int 
     Face f of shape i gets the checker colour of g_i⁻¹(its uv centroid), so the same
     square covers corresponding regions on all shapes; constraint keypoints are red dots.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
     import pyvista as pv
 
-    from ..io.npzfile import atomic_path
-    from ..viz.maps import _checker_rgb, _render_panels
+    from ..viz.maps import _checker_rgb, _render_panels, save_titled_png
 
     k = col.n_shapes
     panels = []
@@ -771,21 +768,12 @@ def render_collection(col: SurfaceCollection, path: str | Path, *, squares: int 
 
     w, h = panel[0] * k, panel[1]
     img = _render_panels(k, (w, h - 60), draw)
-    fig = Figure(figsize=(w / 100, h / 100), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_axes([0, 0, 1, 0.88])
-    ax.imshow(img)
-    ax.axis("off")
     m = col.meta.get("metrics", {})
     title = f"{k} shapes ({', '.join(col.names())}): one checkerboard on the common domain"
     if m.get("d_iso_median") is not None:
         title += (f"\nmean D_iso median {m['d_iso_median']:.2f}, flipped {100 * m.get('flipped_fraction', 0):.2f}%, "
                   f"cycle error max {m.get('cycle_error_rel_max') or 0:.1e}")
-    fig.suptitle(title, fontsize=11)
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    return path
+    return save_titled_png(img, title, path, size=(w, h), image_height=0.88)
 
 
 # ----------------------------------------------------------------------------- report

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..io.npzfile import atomic_path
 
-__all__ = ["render_error_map", "render_pair"]
+__all__ = ["render_error_map", "render_pair", "exported_mesh_errors", "save_titled_png"]
 
 logger = logging.getLogger(__name__)
 
@@ -32,6 +32,26 @@ def _render_panels(n: int, window: tuple[int, int], draw) -> np.ndarray:
         pl.close()
 
 
+def exported_mesh_errors(phi, *, resolution: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """φ's exported mesh and the error of each of its vertices.
+
+    Returns ``V`` (#V by 3, normalised coordinates), ``F`` (#F by 3) and ``err`` (#V):
+    |φ(p) − f(p)| / diagonal against the prepared surface's PL map f at the same uv
+    (NaN where the uv falls outside the prepared triangulation).
+    """
+    from ..geometry.sampling import locate_uv
+    from ..maps.export import export_mesh
+
+    surf = phi.surface
+    V, F, UV = export_mesh(phi, resolution=resolution, space="normalized")
+    faces, bary = locate_uv(surf.F, surf.UV, UV)
+    ok = faces >= 0
+    target = np.zeros_like(V)
+    target[ok] = np.einsum("nk,nkd->nd", bary[ok], surf.V[surf.F[faces[ok]]])
+    diag = float(np.linalg.norm(surf.V.max(0) - surf.V.min(0)))
+    return V, F, np.where(ok, np.linalg.norm(V - target, axis=1) / diag, np.nan)
+
+
 def render_error_map(phi, path: str | Path, *, resolution: int = 192, size: tuple[int, int] = (1000, 520)) -> Path:
     """PNG: φ's exported mesh coloured by |φ(p) − f(p)| / diagonal (log scale), with a colour bar.
 
@@ -43,18 +63,7 @@ def render_error_map(phi, path: str | Path, *, resolution: int = 192, size: tupl
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib import cm, colormaps, colors
 
-    from ..maps.export import export_mesh
-
-    surf = phi.surface
-    V, F, UV = export_mesh(phi, resolution=resolution, space="normalized")
-    from ..geometry.sampling import locate_uv
-
-    faces, bary = locate_uv(surf.F, surf.UV, UV)
-    ok = faces >= 0
-    target = np.zeros_like(V)
-    target[ok] = np.einsum("nk,nkd->nd", bary[ok], surf.V[surf.F[faces[ok]]])
-    diag = float(np.linalg.norm(surf.V.max(0) - surf.V.min(0)))
-    err = np.where(ok, np.linalg.norm(V - target, axis=1) / diag, np.nan)
+    V, F, err = exported_mesh_errors(phi, resolution=resolution)
     finite = err[np.isfinite(err)]
     lo = max(float(np.quantile(finite, 0.01)), 1e-7)
     hi = max(float(np.quantile(finite, 0.99)), lo * 10)
@@ -107,8 +116,6 @@ def render_pair(pair, path: str | Path, *, size: tuple[int, int] = (1200, 560)) 
     and the constraint keypoints as numbered markers on both."""
     import pyvista as pv
     import torch
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
 
     ss = pair.src.surface
     Vs = ss.V
@@ -145,15 +152,28 @@ def render_pair(pair, path: str | Path, *, size: tuple[int, int] = (1200, 560)) 
         pl.view_isometric()
 
     img = _render_panels(2, (w, h - 60), draw)
-    fig = Figure(figsize=(w / 100, h / 100), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_axes([0, 0, 1, 0.9])
-    ax.imshow(img)
-    ax.axis("off")
     m = pair.meta.get("metrics", {})
     title = "source (left) → target (right): the target's checkerboard carried by the map"
     if m:
         title += f"\nD_iso mean {m['d_iso_mean']:.2f} (proxy {m['proxy']['d_iso_mean']:.2f}), flipped {100 * m['flipped_fraction']:.2f}%"
+    return save_titled_png(img, title, path, size=(w, h), image_height=0.9)
+
+
+def save_titled_png(img: np.ndarray, title: str, path: str | Path, *, size: tuple[int, int],
+                    image_height: float) -> Path:
+    """Write ``img`` (H, W, 3) under a title as a PNG of ``size`` pixels, atomically.
+
+    ``image_height``: the fraction of the figure's height the image takes (the title has the rest).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    w, h = size
+    fig = Figure(figsize=(w / 100, h / 100), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes([0, 0, 1, image_height])
+    ax.imshow(img)
+    ax.axis("off")
     fig.suptitle(title, fontsize=11)
     path = Path(path)
     with atomic_path(path) as tmp:

@@ -268,7 +268,6 @@ def add_neural_surface_map_sections(rep: Report, phi, *, name: Optional[str] = N
     (``{"paper preset": other_map}``); the error heat map; loss over time; the error histogram;
     a 3D view of φ's exported mesh coloured by the error (log scale).
     """
-    from ..maps.export import export_mesh
     from .maps import render_error_map
 
     meta = phi.meta or {}
@@ -316,15 +315,9 @@ def add_neural_surface_map_sections(rep: Report, phi, *, name: Optional[str] = N
     rep.add_figure("error histogram", _histogram_figure({"vertices of the mesh": err}, "|φ(uv) − v| / diagonal",
                                                         "error at the mesh vertices", log_x=True))
     if mesh:
-        V, F, UV = export_mesh(phi, resolution=128, space="normalized")
-        from ..geometry.sampling import locate_uv
+        from .maps import exported_mesh_errors
 
-        faces, bary = locate_uv(surf.F, surf.UV, UV)
-        ok = faces >= 0
-        target = np.zeros_like(V)
-        target[ok] = np.einsum("nk,nkd->nd", bary[ok], surf.V[surf.F[faces[ok]]])
-        diag = float(np.linalg.norm(surf.V.max(0) - surf.V.min(0)))
-        e = np.where(ok, np.linalg.norm(V - target, axis=1) / diag, np.nan)
+        V, F, e = exported_mesh_errors(phi, resolution=128)
         rep.add_mesh("3D view: φ's surface coloured by its error", V, F, scalars=e, log=True, cmap="inferno",
                      scalar_label="error / diagonal", caption="φ exported at resolution 128")
     return rep
