@@ -14,6 +14,7 @@ The file format is described in ``docs/prepared-surface.md``.
 from __future__ import annotations
 
 import io as _io
+from functools import cached_property
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -69,6 +70,13 @@ class PreparedSurface:
     def bbox_diagonal_input(self) -> float:
         """Bounding-box diagonal of the surface in the user's original units."""
         return float(np.linalg.norm(self.V.max(0) - self.V.min(0)) / self.transform.scale)
+
+    @cached_property
+    def surface_jacobians(self) -> np.ndarray:
+        """#F by 3 by 2: the exact Jacobian of the mesh map uv ↦ x on each face (computed once)."""
+        from .geometry.distortion import pl_surface_jacobians
+
+        return pl_surface_jacobians(self.V, self.F, self.UV)
 
     def to_input_coordinates(self, X: np.ndarray) -> np.ndarray:
         """Normalised → the user's original coordinates, (N, 3)."""

@@ -7,7 +7,8 @@ from hypothesis import given, settings, strategies as st
 from meshes import double_torus, grid_disk, sphere, sphere_with_holes, torus
 from neuralatlas.errors import ParameterizationError
 from neuralatlas.geometry import (area_normalization, clean_mesh, cut_to_disk, flipped_triangles, parameterize_disk,
-                                  pl_jacobians, symmetric_dirichlet, triangle_areas)
+                                  pl_jacobians, pl_surface_jacobians, symmetric_dirichlet,
+                                  triangle_areas)
 from neuralatlas.geometry.distortion import conformal_distortion
 from neuralatlas.geometry.parameterize import SQUARE_HALF_SIDE, boundary_is_injective, tutte_uv
 
@@ -102,6 +103,20 @@ def test_pl_jacobian_recovers_a_linear_map(angle, sx, sy):
     e = symmetric_dirichlet(V, F, UV)
     assert np.allclose(e, sx**2 + sy**2 + sx**-2 + sy**-2, rtol=1e-9)
     assert np.allclose(conformal_distortion(V, F, UV), sx / sy + sy / sx, rtol=1e-9)
+
+
+def test_pl_surface_jacobian_maps_uv_edges_to_3d_edges_and_inverts_pl_jacobian():
+    V, F = _disk(sphere)
+    UV = parameterize_disk(V, F).UV
+    J = pl_surface_jacobians(V, F, UV)                       # (#F, 3, 2)
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        du = UV[F[:, b]] - UV[F[:, a]]
+        assert np.allclose(np.einsum("fij,fj->fi", J, du), V[F[:, b]] - V[F[:, a]], atol=1e-12)
+    # slow reference: through the 3D → uv Jacobian in each triangle's frame, the metrics agree
+    Juv = pl_jacobians(V, F, UV)                             # (#F, 2, 2) in the triangle frame
+    G = np.einsum("fki,fkj->fij", J, J)                      # metric of uv ↦ x
+    Ginv_ref = np.einsum("fik,fjk->fij", Juv, Juv)           # (J_uv J_uvᵀ) = G⁻¹
+    assert np.allclose(np.linalg.inv(G), Ginv_ref, rtol=1e-8, atol=1e-10)
 
 
 def test_distortion_invariant_under_rigid_motion_of_the_surface():

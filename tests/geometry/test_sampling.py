@@ -75,3 +75,24 @@ def test_uv_of_points_lands_on_the_same_3d_point(param):
     back = np.einsum("nk,nkd->nd", bary, V[F[f2]])
     diag = np.linalg.norm(V.max(0) - V.min(0))
     assert np.abs(back - s.points).max() < 1e-6 * diag
+
+
+def test_locate_uv_snaps_outside_points_to_the_closest_triangle(param):
+    V, F, UV = param
+    B = UV[np.unique(F)]
+    far = B[np.argmax(np.linalg.norm(B, axis=1))]
+    q = far * 1.01                                   # just outside the boundary polygon
+    raw, _ = locate_uv(F, UV, q[None])
+    faces, bary = locate_uv(F, UV, q[None], snap=True)
+    assert raw[0] == -1 and faces[0] >= 0
+    # reference: the triangle whose closest point (brute force over all triangles) is nearest to q
+    def dist(t):
+        best = min(np.linalg.norm(q - t[k]) for k in range(3))
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            e = t[b] - t[a]
+            s = np.clip(np.dot(q - t[a], e) / np.dot(e, e), 0, 1)
+            best = min(best, np.linalg.norm(q - t[a] - s * e))
+        return best
+    d = np.array([dist(UV[f]) for f in F])
+    assert dist(UV[F[faces[0]]]) == pytest.approx(d.min(), abs=1e-12)
+    assert np.allclose(np.einsum("k,kd->d", bary[0], UV[F[faces[0]]]), q)   # barycentrics extrapolate exactly

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from .clean import CleanResult, clean_mesh, triangle_areas
 from .cut import CutResult, cut_graph, cut_to_disk, seam_edges
-from .distortion import conformal_distortion, flipped_triangles, pl_jacobians, symmetric_dirichlet, uv_signed_areas
+from .distortion import conformal_distortion, flipped_triangles, pl_jacobians, pl_surface_jacobians, symmetric_dirichlet, uv_signed_areas
 from .io import MeshData, read_mesh
 from .normalize import Similarity, area_normalization
 from .parameterize import UVResult, boundary_is_injective, harmonic_uv, parameterize_disk, slim_refine, tutte_uv
@@ -17,7 +17,7 @@ from .topology import TopologyReport, boundary_loops, euler_characteristic, topo
 __all__ = [
     "CleanResult", "clean_mesh", "triangle_areas",
     "CutResult", "cut_graph", "cut_to_disk", "seam_edges",
-    "conformal_distortion", "flipped_triangles", "pl_jacobians", "symmetric_dirichlet", "uv_signed_areas",
+    "conformal_distortion", "flipped_triangles", "pl_jacobians", "pl_surface_jacobians", "symmetric_dirichlet", "uv_signed_areas",
     "MeshData", "read_mesh",
     "Similarity", "area_normalization",
     "UVResult", "boundary_is_injective", "harmonic_uv", "parameterize_disk", "slim_refine", "tutte_uv",

@@ -15,6 +15,7 @@ import numpy as np
 __all__ = [
     "triangle_frames",
     "pl_jacobians",
+    "pl_surface_jacobians",
     "uv_signed_areas",
     "flipped_triangles",
     "symmetric_dirichlet",
@@ -54,6 +55,22 @@ def pl_jacobians(V: np.ndarray, F: np.ndarray, UV: np.ndarray) -> np.ndarray:
     Ainv[:, 1, 0] = -A[:, 1, 0]
     Ainv /= det[:, None, None]
     return B @ Ainv
+
+
+def pl_surface_jacobians(V: np.ndarray, F: np.ndarray, UV: np.ndarray) -> np.ndarray:
+    """Jacobian of the affine map of each UV triangle onto its 3D triangle, (#F, 3, 2).
+
+    ``J_f = [v1 − v0, v2 − v0] [uv1 − uv0, uv2 − uv0]⁻¹``: the exact differential of
+    the mesh's own parameterisation uv ↦ x on face f (what a fitted φ approximates).
+    """
+    E3 = np.stack([V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]], axis=2)      # (#F, 3, 2)
+    a, b = UV[F[:, 1]] - UV[F[:, 0]], UV[F[:, 2]] - UV[F[:, 0]]
+    det = a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]
+    inv = np.empty((F.shape[0], 2, 2))
+    inv[:, 0, 0], inv[:, 0, 1] = b[:, 1], -b[:, 0]
+    inv[:, 1, 0], inv[:, 1, 1] = -a[:, 1], a[:, 0]
+    inv /= np.where(det == 0, np.finfo(float).tiny, det)[:, None, None]
+    return E3 @ inv
 
 
 def uv_signed_areas(F: np.ndarray, UV: np.ndarray) -> np.ndarray:

@@ -71,16 +71,19 @@ def sample_surface(V: np.ndarray, F: np.ndarray, UV: np.ndarray, n: int, *, seed
     return _sample(V, F, UV, triangle_areas(V, F), n, seed)
 
 
-def locate_uv(F: np.ndarray, UV: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def locate_uv(F: np.ndarray, UV: np.ndarray, uv: np.ndarray, *, snap: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Find the UV triangle containing each query point.
 
     Parameters
     ----------
     F : (#F, 3), UV : (#V, 2) a flip-free parameterisation, uv : (N, 2) queries.
+    snap : give points outside the parameterisation the closest triangle (e.g. points
+        in the sliver between a boundary polygon and its circle); their barycentrics
+        then extrapolate slightly (some are negative).
 
     Returns
     -------
-    faces : (N,) int64, −1 for points outside the parameterisation
+    faces : (N,) int64, −1 for points outside the parameterisation (unless ``snap``)
     bary : (N, 3) barycentric coordinates (undefined where faces == −1)
     """
     from matplotlib.tri import Triangulation
@@ -89,6 +92,14 @@ def locate_uv(F: np.ndarray, UV: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray
     finder = tri.get_trifinder()
     uv = np.asarray(uv, dtype=np.float64)
     faces = np.asarray(finder(uv[:, 0], uv[:, 1]), dtype=np.int64)
+    if snap and (faces < 0).any():
+        import igl
+
+        miss = faces < 0
+        V3 = np.c_[UV, np.zeros(len(UV))]
+        _, f2, _ = igl.point_mesh_squared_distance(np.c_[uv[miss], np.zeros(int(miss.sum()))], V3,
+                                                   np.ascontiguousarray(F, dtype=np.int64))
+        faces[miss] = np.asarray(f2, dtype=np.int64)
     bary = np.zeros((uv.shape[0], 3))
     ok = faces >= 0
     if ok.any():

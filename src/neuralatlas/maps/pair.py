@@ -77,16 +77,9 @@ class SurfacePair:
             x = self.tgt(torch.as_tensor(q, dtype=torch.float32)).double().numpy()
             return [{"xyz": p.tolist()} for p in x]
         ts = self.tgt.surface
-        from ..geometry.sampling import locate_uv, uv_of_points
+        from ..geometry.sampling import locate_uv
 
-        faces, bary = locate_uv(ts.F, ts.UV, q)
-        miss = faces < 0
-        if miss.any():  # in the sliver between the boundary polygon and the circle: snap to the closest face
-            Vuv = np.c_[ts.UV, np.zeros(len(ts.UV))]
-            _, f2, _ = uv_of_points(Vuv, ts.F, ts.UV, np.c_[q[miss], np.zeros(miss.sum())])
-            faces[miss] = f2
-            tri = ts.UV[ts.F[f2]]
-            bary[miss] = _bary2d(tri, q[miss])
+        faces, bary = locate_uv(ts.F, ts.UV, q, snap=True)  # the sliver between boundary polygon and circle
         pts = np.einsum("nk,nkd->nd", bary, ts.V[ts.F[faces]])
         xyz = ts.to_input_coordinates(pts)
         clean_to_input = np.full(int(ts.J.max()) + 1, -1, dtype=np.int64)
@@ -109,15 +102,7 @@ class SurfacePair:
         r = np.linalg.norm(q, axis=1)
         q = np.where((r > 1)[:, None], q / np.maximum(r, 1e-12)[:, None] * (1 - 1e-9), q)
         ts = self.tgt.surface
-        faces, bary = locate_uv(ts.F, ts.UV, q)
-        miss = faces < 0
-        if miss.any():
-            from scipy.spatial import cKDTree
-
-            cen = ts.UV[ts.F].mean(axis=1)
-            _, f2 = cKDTree(cen).query(q[miss])
-            faces[miss] = f2
-            bary[miss] = _bary2d(ts.UV[ts.F[f2]], q[miss])
+        faces, bary = locate_uv(ts.F, ts.UV, q, snap=True)
         return faces, bary, q
 
     def transfer_texture(self, out_dir: str | Path, *, name: str = "transfer", checker: int = 16) -> dict:
@@ -222,16 +207,6 @@ def inconsistent_keypoints(P: np.ndarray, Q: np.ndarray, *, threshold: float = 0
     d = np.linalg.norm(P @ R.T - Q, axis=1)
     return [f"keypoint constraint {i} lies {d[i]:.2f} apart in the two disks (radius 1): the cuts probably "
             f"pass it on different sides; add it to --cut-through" for i in np.flatnonzero(d > threshold)]
-
-
-def _bary2d(tri: np.ndarray, q: np.ndarray) -> np.ndarray:
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    v0, v1, v2 = b - a, c - a, q - a
-    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
-    l1 = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
-    l2 = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
-    B = np.clip(np.stack([1 - l1 - l2, l1, l2], 1), 0, 1)
-    return B / B.sum(1, keepdims=True)
 
 
 def map_surfaces(src: NeuralSurfaceMap, tgt, kp_src: Optional[Keypoints], kp_tgt: Optional[Keypoints],
