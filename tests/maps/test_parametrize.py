@@ -32,8 +32,10 @@ def test_mesh_uv_metrics_closed_forms():
     assert m["flipped_triangles"] == 0
 
 
-def test_free_boundary_iso_recovers_an_isometry(flat_phi):
-    res = parametrize(flat_phi, ParametrizeConfig(steps=300, batch_size=2048), slim_iterations=30)
+@pytest.mark.parametrize("source_jacobian", ["mesh", "fitted"])
+def test_free_boundary_iso_recovers_an_isometry(flat_phi, source_jacobian):
+    res = parametrize(flat_phi, ParametrizeConfig(steps=300, batch_size=2048, source_jacobian=source_jacobian),
+                      slim_iterations=30)
     m = res.meta["metrics"]
     assert m["flipped_triangles"] == 0
     assert m["input"]["d_iso_mean"] > 4.5
@@ -59,6 +61,8 @@ def test_bad_options():
         ParametrizeConfig(energy="isometric")
     with pytest.raises(NeuralAtlasError, match="unknown boundary"):
         ParametrizeConfig(boundary="disk")
+    with pytest.raises(NeuralAtlasError, match="unknown source_jacobian"):
+        ParametrizeConfig(source_jacobian="exact")
 
 
 def test_save_load_and_cli(flat_phi, tmp_path):

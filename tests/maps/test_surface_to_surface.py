@@ -10,12 +10,13 @@ import torch
 import neuralatlas as na
 from meshes import sphere, write_obj
 from neuralatlas.errors import NeuralAtlasError
+from neuralatlas.geometry import locate_uv
 from neuralatlas.io.keypoints import KeypointError, Keypoints, read_keypoints
 from neuralatlas.maps import fit_surface_map, preset
 from neuralatlas.maps.analytic import analytic_target, catenoid, enneper, peano
 from neuralatlas.maps.pair import SurfacePair, map_surfaces
 from neuralatlas.maps.surface_to_surface import CompositeMap, PairConfig, evaluate_pair, fit_rotation
-from neuralatlas.maps.planar import ResidualPlanarMap
+from neuralatlas.maps.planar import PlanarMapConfig, ResidualPlanarMap
 
 CUT = [0, 5, 11]  # icosphere(3) vertices 0, 5, 11 are spread out
 
@@ -56,8 +57,10 @@ def test_identity_map_has_isometric_distortion(spheres):
     P = src.surface.UV[:5]
     H = CompositeMap(ResidualPlanarMap(), np.eye(2))
     m = evaluate_pair(H, src, src, P, src.surface.V[:5], samples=20000)
-    assert m["d_iso_median"] == pytest.approx(4.0, abs=1e-3)
-    assert m["d_iso_mean"] == pytest.approx(4.0, abs=1e-2)
+    assert m["d_iso_median"] == pytest.approx(4.0, abs=1e-9)   # the delivered map: exact mesh Jacobians
+    assert m["d_iso_mean"] == pytest.approx(4.0, abs=1e-6)
+    assert m["fitted"]["d_iso_median"] == pytest.approx(4.0, abs=1e-3)  # through the fitted maps
+    assert m["fitted"]["d_iso_mean"] == pytest.approx(4.0, abs=1e-2)
     assert m["flipped_fraction"] == 0.0
     assert m["keypoint_error_rel"] < 1e-3
     assert m["coverage"] > 0.97
@@ -68,6 +71,32 @@ def test_identity_map_has_isometric_distortion(spheres):
     seg = np.linalg.norm(np.roll(B, -1, axis=0) - B, axis=1)
     sag = (np.abs(1 - np.linalg.norm(pts, axis=2)).mean(0) * seg).sum() / seg.sum()
     assert m["boundary_error"] == pytest.approx(sag, rel=0.1)
+
+
+def test_delivered_distortion_of_a_scaled_map_matches_the_closed_form(spheres):
+    """H = 0.5 p from a surface onto itself: slow reference from the mesh's own per-face Jacobians."""
+    src = spheres["src"]
+
+    class Half(torch.nn.Module):
+        R = torch.eye(2)
+
+        def forward(self, p):
+            return 0.5 * p
+
+        def forward_with_jacobian(self, p):
+            return 0.5 * p, 0.5 * torch.eye(2).expand(p.shape[0], 2, 2)
+
+    m = evaluate_pair(Half(), src, src, None, None, samples=4000, seed=5)
+    s = src.surface
+    smp = s.sample_surface(4000, seed=5)
+    faces_t, _ = locate_uv(s.F, s.UV, 0.5 * smp.uv)
+    ref = []
+    for fs, ft in zip(smp.faces, faces_t):
+        Js, Jt = s.surface_jacobians[fs], s.surface_jacobians[ft] * 0.5   # uv ↦ x, 3 by 2; J_H = I/2
+        sv = np.linalg.svd(Jt @ np.linalg.pinv(Js), compute_uv=False)[:2]   # df on the tangent plane
+        ref.append((sv ** 2).sum() + (sv ** -2.0).sum())
+    assert m["d_iso_mean"] == pytest.approx(np.mean(ref), rel=1e-6)
+    assert m["d_iso_median"] == pytest.approx(np.median(ref), rel=1e-6)
 
 
 def test_coverage_and_boundary_of_a_shrunk_map(spheres):
@@ -279,3 +308,26 @@ def test_inconsistent_keypoints_flags_only_pairs_the_cuts_separate():
     w = inconsistent_keypoints(P, Q)
     assert len(w) == 1 and "constraint 3 " in w[0] and "--cut-through" in w[0]
     assert inconsistent_keypoints(np.zeros((0, 2)), np.zeros((0, 2))) == []
+
+
+def test_the_default_h_can_meet_scattered_keypoint_constraints():
+    """Eq. 7 alone: the fast preset's h must interpolate a dozen displacements of ~0.1 in the disk.
+
+    (With Softplus β = 1 the 4 × 128 MLP stalled at its best affine fit, so interior keypoint
+    constraints were never met.)"""
+    rng = np.random.default_rng(0)
+    r, t = np.sqrt(rng.random(12)) * 0.8, rng.random(12) * 2 * np.pi
+    P = np.c_[r * np.cos(t), r * np.sin(t)]
+    Q = P + 0.1 * rng.standard_normal(P.shape)
+    torch.manual_seed(0)
+    H = CompositeMap(ResidualPlanarMap(PlanarMapConfig(**PairConfig().network)), np.eye(2))
+    opt = torch.optim.Adam(H.h.parameters(), lr=3e-3)
+    Pt, Qt = torch.as_tensor(P, dtype=torch.float32), torch.as_tensor(Q, dtype=torch.float32)
+    A = np.c_[P, np.ones(12)]
+    affine = ((A @ np.linalg.lstsq(A, Q, rcond=None)[0] - Q) ** 2).sum()
+    for _ in range(400):
+        C = ((H(Pt) - Qt) ** 2).sum()
+        opt.zero_grad()
+        C.backward()
+        opt.step()
+    assert float(C.detach()) < 1e-3 * affine

@@ -197,7 +197,8 @@ def cmd_parametrize(args: argparse.Namespace) -> int:
     from ..maps.parametrize import ParametrizeConfig, parametrize
 
     phi = _load_map(args.map)
-    cfg = ParametrizeConfig(energy=args.energy, boundary=args.boundary, budget_s=args.budget, steps=args.steps)
+    cfg = ParametrizeConfig(energy=args.energy, boundary=args.boundary, budget_s=args.budget, steps=args.steps,
+                            source_jacobian=args.source_jacobian)
     t0 = time.perf_counter()
     res = parametrize(phi, cfg, seed=args.seed, progress=not args.json)
     res.meta["command"] = args.command_line
@@ -467,7 +468,10 @@ def build_parser() -> argparse.ArgumentParser:
     spz.add_argument("-o", "--output", required=True)
     spz.add_argument("--energy", choices=["iso", "conf"], default="iso")
     spz.add_argument("--boundary", choices=["free", "circle", "square"], default="free")
-    spz.add_argument("--budget", type=float, default=60.0)
+    spz.add_argument("--source-jacobian", choices=["mesh", "fitted"], default="mesh",
+                     help="J_φ in the distortion: the prepared mesh's exact per-face Jacobian (default) or the "
+                          "fitted map's (the paper's formulation)")
+    spz.add_argument("--budget", type=float, default=120.0, help="seconds of optimisation (default 120)")
     spz.add_argument("--steps", type=int)
     spz.add_argument("--seed", type=int, default=0)
     spz.add_argument("--json", action="store_true")

@@ -52,7 +52,7 @@ class ParametrizeConfig:
     energy: str = "iso"
     boundary: str = "free"
     steps: Optional[int] = None
-    budget_s: float = 60.0
+    budget_s: float = 120.0
     batch_size: int = 4096
     lr: float = 3e-3
     lr_final_ratio: float = 0.05
@@ -63,19 +63,32 @@ class ParametrizeConfig:
     # samples leaves 1-2 thin triangles flipped on cow. This adds Eq. 6 on the mesh's own
     # triangles (summed), a constraint only: the objective stays the distortion through φ.
     mesh_fold_weight: float = 1e2
-    network: dict = None              # PlanarMapConfig fields
+    # J_φ in D(f): "fitted" differentiates the fitted map φ (the paper); "mesh" takes the exact
+    # Jacobian of each sample's face of the prepared mesh, which φ approximates (it smooths
+    # creases and cannot follow cut endpoints). Either way J_φ is fixed and h is the unknown.
+    # Measured (60 s, 2 cores), ours / SLIM-free mean D_iso: woody 1.072 → 1.014, cow 1.216 → 1.190.
+    source_jacobian: str = "mesh"
+    # PlanarMapConfig fields; default Softplus β = 100: with β = 1 the MLP stays nearly affine and
+    # cannot make the local corrections a cut mesh needs. Cow, 60 s, ours / SLIM-free mean D_iso:
+    # β 1: 1.19, β 10: 1.24, β 30: 1.14 (1.10 in 150 s), β 100: 1.12; woody: β 10 1.004, β 30 1.002.
+    network: dict = None
 
     def __post_init__(self):
         if self.energy not in ENERGIES:
             raise NeuralAtlasError(f"unknown energy {self.energy!r}; choose one of {', '.join(ENERGIES)}")
+        if self.source_jacobian not in ("fitted", "mesh"):
+            raise NeuralAtlasError(f"unknown source_jacobian {self.source_jacobian!r}; choose fitted or mesh")
         if self.boundary not in BOUNDARIES:
             raise NeuralAtlasError(f"unknown boundary {self.boundary!r}; choose one of {', '.join(BOUNDARIES)}")
         if self.network is None:
-            self.network = asdict(PlanarMapConfig())
+            self.network = asdict(PlanarMapConfig(beta=100.0))
 
 
-def distortion_terms(h, phi, p: torch.Tensor, *, energy: str = "iso", eps: float = 0.01):
+def distortion_terms(h, phi, p: torch.Tensor, *, energy: str = "iso", eps: float = 0.01,
+                     Jphi: Optional[torch.Tensor] = None):
     """Per-sample distortion of f (f∘φ = h) and the fold barrier at domain points p (N, 2).
+
+    ``Jphi``: optional (N, 3, 2) Jacobians of the surface map at p (default: φ's own).
 
     Returns ``(D (N,), G (N,), h(p) (N, 2))``. A new objective is a few lines::
 
@@ -86,8 +99,11 @@ def distortion_terms(h, phi, p: torch.Tensor, *, energy: str = "iso", eps: float
     """
     hp, Jh = h.forward_with_jacobian(p)
     with torch.no_grad():
-        Jphi = phi.jacobian(p)
-        valid = regular_points(Jphi)
+        if Jphi is None:
+            Jphi = phi.jacobian(p)
+            valid = regular_points(Jphi)
+        else:
+            valid = torch.ones(p.shape[0], dtype=torch.bool, device=p.device)
     M = relative_metric(Jh, Jphi)
     D = symmetric_dirichlet(M, eps=eps) if energy == "iso" else conformal_energy(M)
     D = torch.where(valid, D.clamp(max=1e6), torch.zeros_like(D))
@@ -216,7 +232,9 @@ def parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = Non
             g["lr"] = cfg.lr * budget.scale(step)
         s = surf.sample_surface(cfg.batch_size, seed=int(rng.integers(2**31)))
         p = torch.as_tensor(s.uv, dtype=dt, device=dev)
-        D, G, _ = distortion_terms(h, phi, p, energy=cfg.energy, eps=cfg.eps)
+        Jphi = (torch.as_tensor(surf.surface_jacobians[s.faces], dtype=dt, device=dev)
+                if cfg.source_jacobian == "mesh" else None)
+        D, G, _ = distortion_terms(h, phi, p, energy=cfg.energy, eps=cfg.eps, Jphi=Jphi)
         loss = D.mean() + cfg.fold_weight * G.mean()
         if mesh_fold is not None:
             loss = loss + cfg.mesh_fold_weight * mesh_fold(h)

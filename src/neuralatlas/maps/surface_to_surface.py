@@ -57,14 +57,20 @@ class PairConfig:
     lr_final_ratio: float = 0.05
     # Measured on teddy_1 → teddy_2 (600 steps, consistent cut): lr 3e-3 with λ_C 1e3 gave
     # D_iso mean 9.7 and held-out error 0.0554 (proxy 14.7 / 0.0566); lr 1e-3 or 3e-4 left
-    # D_iso at 10.2 / 15.0, lr 1e-2 at 13.6, λ_C 1e2 kept the keypoints 0.08 off, λ_C 1e4
-    # raised D_iso to 14.3. λ_inv 1e5 (not the paper's 1e2) because λ_inv 1e2 at this learning
-    # rate folded 5 % of the samples. The paper preset keeps the paper's weights.
+    # D_iso at 10.2 / 15.0, lr 1e-2 at 13.6 (means through the fitted maps). λ_inv 1e5 (not the
+    # paper's 1e2) because λ_inv 1e2 at this learning rate folded 5 % of the samples. The
+    # paper preset keeps the paper's weights.
+    # Softplus β = 30 in h: with β = 1 the 4 × 128 MLP stays almost affine (it cannot even fit
+    # the 14 keypoints alone: Σ|H(P) − Q|² stalls at 0.038, the best affine fit is 0.036), so the
+    # interior constraints stayed 0.07–0.13 off in the disk. 40 s runs (delivered D_iso mean /
+    # median, largest constraint residual in Ω, held-out error): β 1: 7.65 / 5.24, 0.13, 0.0555;
+    # β 10: 7.30 / 5.22, 0.13, 0.0554; β 10 with λ_C 1e4: 10.4 / 4.94, 0.002, 0.0574;
+    # β 30: 9.82 / 4.79, 0.005, 0.0555; β 100: 11.3 / 4.85, 0.007, 0.0561 (proxy 10.39 / 5.30, 0.0566).
     keypoint_weight: float = 1e3     # λ_C
     boundary_weight: float = 1e4     # λ_B
     fold_weight: float = 1e5         # λ_inv
     eps: float = 0.01
-    network: dict = field(default_factory=lambda: asdict(PlanarMapConfig()))
+    network: dict = field(default_factory=lambda: asdict(PlanarMapConfig(beta=30.0)))
 
     def __post_init__(self):
         if self.energy not in ("iso", "conf"):
@@ -74,7 +80,7 @@ class PairConfig:
 PAIR_PRESETS = {
     "fast": lambda: PairConfig(),
     "paper": lambda: PairConfig(name="paper", boundary_weight=1e6, keypoint_weight=1e3, fold_weight=1e2, lr=1e-4,
-                                lr_final_ratio=0.0, batch_size=4096),
+                                lr_final_ratio=0.0, batch_size=4096, network=asdict(PlanarMapConfig())),
 }
 
 
@@ -191,34 +197,61 @@ def optimize_pair(src, tgt, P: np.ndarray, Q: np.ndarray, config: Optional[PairC
                "rotation": R.tolist(), "config": asdict(cfg)}
 
 
+def _distortion_figures(M: torch.Tensor, valid: torch.Tensor) -> dict:
+    """Median / mean / 99th percentile of D_iso (ε = 0) and median σ₁/σ₂ of the metrics M (N, 2, 2) where ``valid``."""
+    d_iso = symmetric_dirichlet(M, eps=0.0)[valid].double().numpy()
+    s = singular_values(M)[valid].double().numpy()
+    d_conf = s[:, 0] / np.maximum(s[:, 1], 1e-12)
+    if d_iso.size == 0:
+        return {"d_iso_median": float("nan"), "d_iso_mean": float("nan"), "d_conf_median": float("nan"),
+                "d_iso_p99": float("nan")}
+    return {"d_iso_median": float(np.median(d_iso)), "d_iso_mean": float(d_iso.mean()),
+            "d_conf_median": float(np.median(d_conf)), "d_iso_p99": float(np.quantile(d_iso, 0.99))}
+
+
 @torch.no_grad()
 def evaluate_pair(H, src, tgt, P: np.ndarray, Q_xyz: np.ndarray, *, samples: int = 50_000, seed: int = 7,
                   heldout: Optional[tuple[np.ndarray, np.ndarray]] = None) -> dict:
-    """Figures of f measured over the source surface (samples uniform by area).
+    """Figures of f measured over the source surface (samples uniform by area, so means are area-weighted).
 
     ``P``: (K, 2) source keypoints in Ω; ``Q_xyz``: (K, 3) target keypoints in the
     target's normalised coordinates. ``heldout``: optional (P_h, Q_h_xyz) not
-    used as constraints. Distortion with ε = 0 (the true symmetric Dirichlet, 4 at an isometry)
-    over the samples that land inside Ω without a fold (folds are ``flipped_fraction``) where
-    both fitted maps are regular (the rest is ``singular_fraction``).
+    used as constraints.
+
+    Distortion (ε = 0: the true symmetric Dirichlet, 4 at an isometry) is that of the
+    map the pair *delivers*: ``transfer`` and the dense correspondence send a source
+    point x on face t with uv p to the target face containing H(p), so
+    f = ψ_mesh ∘ H ∘ φ_mesh⁻¹ and J_f uses the exact Jacobians of the two meshes'
+    own parameterisations (:func:`~neuralatlas.geometry.distortion.pl_surface_jacobians`;
+    an analytic target's own Jacobian). It is averaged over the samples that land
+    inside Ω without a fold (folds are ``flipped_fraction``, the rest
+    ``outside_fraction``). ``fitted`` holds the same figures through the fitted maps
+    φ and ψ, which the optimisation sees; there samples where a fitted map is nearly
+    singular are left out (``singular_fraction``): a fitted φ cannot follow the
+    mesh map's z² behaviour at cut endpoints, and those samples reach 10³–10⁴.
     """
     rng = np.random.default_rng(seed)
-    p = torch.as_tensor(_sample_source(src, samples, rng), dtype=torch.float32)
+    s = src.surface.sample_surface(samples, seed=seed)
+    p = torch.as_tensor(s.uv, dtype=torch.float32)
     q, JH = H.forward_with_jacobian(p)
     r = q.norm(dim=1)
     inside = r <= 1.0 + 1e-6
     qc = torch.where(inside[:, None], q, q / r.clamp_min(1e-12)[:, None])
     _, Jt = tgt.forward_with_jacobian(qc)
     Js = src.jacobian(p)
-    M = relative_metric(Jt @ JH, Js)
     det = torch.linalg.det(JH)
     regular = regular_points(Js) & regular_points(Jt)
-    # folded samples are counted by flipped_fraction, not averaged; samples where a fitted
-    # map (φ at p or ψ at H(p)) is (nearly) singular have no tangent frame: singular_fraction
-    valid = inside & (det > 0) & regular
-    d_iso = symmetric_dirichlet(M, eps=0.0)[valid].double().numpy()
-    s = singular_values(M)[valid].double().numpy()
-    d_conf = s[:, 0] / np.maximum(s[:, 1], 1e-12)
+    fitted = _distortion_figures(relative_metric(Jt @ JH, Js), inside & (det > 0) & regular)
+    fitted["singular_fraction"] = float((~regular).double().mean())
+    Js_mesh = torch.as_tensor(src.surface.surface_jacobians[s.faces])
+    if getattr(tgt, "surface", None) is not None:
+        from ..geometry.sampling import locate_uv
+
+        ft, _ = locate_uv(tgt.surface.F, tgt.surface.UV, qc.double().numpy(), snap=True)
+        Jt_mesh = torch.as_tensor(tgt.surface.surface_jacobians[ft])
+    else:
+        Jt_mesh = Jt.double()
+    delivered = _distortion_figures(relative_metric(Jt_mesh @ JH.double(), Js_mesh), inside & (det > 0))
     diag_t = _diag(tgt)
 
     def kp_err(Pk, Qk):
@@ -240,11 +273,9 @@ def evaluate_pair(H, src, tgt, P: np.ndarray, Q_xyz: np.ndarray, *, samples: int
     disk = X ** 2 + Y ** 2 <= (1 - 1.0 / g) ** 2
     pb = torch.as_tensor(_boundary_points(src.surface, 4096, rng), dtype=torch.float32)
     bnd_err = float((H(pb).norm(dim=1) - 1).abs().mean())
-    out = {"d_iso_median": float(np.median(d_iso)), "d_iso_mean": float(d_iso.mean()),
-           "d_conf_median": float(np.median(d_conf)), "flipped_fraction": float((det < 0).double().mean()),
+    out = {**delivered, "flipped_fraction": float((det < 0).double().mean()),
            "keypoint_error_rel": kp_err(P, Q_xyz), "coverage": float(occ[disk].mean()),
-           "outside_fraction": float((~inside).double().mean()), "boundary_error": bnd_err,
-           "singular_fraction": float((~regular).double().mean())}
+           "outside_fraction": float((~inside).double().mean()), "boundary_error": bnd_err, "fitted": fitted}
     if heldout is not None:
         out["heldout_keypoint_error_rel"] = kp_err(*heldout)
     return out

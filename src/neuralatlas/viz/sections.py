@@ -441,6 +441,8 @@ def add_surface_map_pair_sections(rep: Report, pair, *, name: Optional[str] = No
                "D_conf median": r.get("d_conf_median"), "flipped %": None if r.get("flipped_fraction") is None
                else 100 * r["flipped_fraction"], "keypoint error": r.get("keypoint_error_rel"),
                "coverage": r.get("coverage")}
+        if isinstance(r.get("fitted"), dict):
+            out["D_iso mean through the fitted maps"] = r["fitted"].get("d_iso_mean")
         for k, v in r.items():  # the other scalar figures (held-out errors, outside/singular fractions, ...)
             if (k not in _PAIR_SHOWN and not isinstance(v, (dict, list, bool)) and isinstance(v, (int, float))):
                 out[k.replace("_", " ")] = v
@@ -449,7 +451,8 @@ def add_surface_map_pair_sections(rep: Report, pair, *, name: Optional[str] = No
     rows = {"ours": row(m)}
     if "proxy" in m:
         rows["proxy (H = rotation)"] = row(m["proxy"])
-    rep.add_table("map quality", rows, note="distortion over samples of the source (4 = isometry); flipped: samples "
+    rep.add_table("map quality", rows, note="distortion of the delivered map (exact mesh Jacobians) over samples of the source "
+                                            "surface, uniform by area (4 = isometry); flipped: samples "
                                             "where H folds; errors relative to the target's bounding-box diagonal; "
                                             "coverage: fraction of the target disk reached.")
     rep.add_image("checkerboard carried by the map, keypoints numbered", _png_via_file(render_pair, pair))
