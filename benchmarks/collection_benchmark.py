@@ -122,8 +122,8 @@ def main() -> None:
              "bounding-box diagonal, with each image clamped into the disk as `transfer` does, and without "
              "clamping (the composition of the maps alone); outside % = source samples sent outside the target "
              "disk).", "",
-             "| collection | maps | seconds | D_iso median | flipped % | outside % | keypoint err | held-out err "
-             "| cycle err max | cycle err mean | cycle err max, unclamped |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| collection | maps | seconds | D_iso median | D_iso mean | flipped % | outside % | keypoint err | held-out err "
+             "| cycle err max | cycle err mean | cycle err max, unclamped |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         m = r["metrics"]
         for label, x in (("ours (collection)", m), ("pairwise, composed", m["baselines"].get("pairwise")),
@@ -132,6 +132,7 @@ def main() -> None:
                 continue
             secs = x.get("seconds")
             lines.append(f"| {r['collection']} | {label} | {_f(secs, '.0f')} | {_f(x.get('d_iso_median'), '.3f')} | "
+                         f"{_f(x.get('d_iso_mean'), '.3f')} | "
                          f"{_f(100 * x['flipped_fraction'] if x.get('flipped_fraction') is not None else None, '.3f')} | "
                          f"{_f(100 * x['outside_fraction'] if x.get('outside_fraction') is not None else None, '.1f')} | "
                          f"{_f(x.get('keypoint_error_rel'), '.4f')} | {_f(x.get('heldout_keypoint_error_rel'), '.4f')} | "

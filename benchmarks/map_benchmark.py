@@ -6,7 +6,9 @@ Both teddies are cut through the same six keypoints (ear, hand, foot, foot,
 hand, ear: SHREC rows 22, 7, 12, 13, 9, 23), fit with the fast preset (30 s
 each), and mapped with four more keypoints as interior constraints (rows 0,
 15, 16, 21: head, belly, back, chest); the other 14 SHREC keypoints are held
-out and only measured. (A cut through ears and feet only passed the right hand
+out and only measured. Distortion is that of the delivered map (exact Jacobians of the
+two meshes' parameterisations, what ``transfer`` returns); the column "fitted" is the same
+mean through the fitted maps φ, ψ that the optimiser sees. (A cut through ears and feet only passed the right hand
 on different sides on the two teddies: that constraint then sat 0.8 apart in
 the two disks and no continuous map can meet it; ``map`` now warns about such
 cuts.) A probe of 20k source
@@ -82,12 +84,13 @@ def main() -> None:
         rows.append({"preset": name, "budget_s": budget, **{k: v for k, v in m.items() if k != "proxy"},
                      "proxy": m["proxy"], "trace": trace, "warnings": pair.meta["warnings"]})
         print(f"done {name} {budget}", flush=True)
-    head = ("| settings | budget s | its | D_iso mean | D_iso median | D_conf median | flipped % | keypoint err "
-            "| held-out err | coverage | boundary err |")
+    head = ("| settings | budget s | its | D_iso mean | D_iso median | D_iso p99 | D_iso mean, fitted maps | D_conf median "
+            "| flipped % | keypoint err | held-out err | coverage | boundary err |")
     lines = [head, "|" + "|".join(["---"] * (head.count("|") - 1)) + "|"]
 
     def row(label, r, budget="", its=""):
-        return (f"| {label} | {budget} | {its} | {r['d_iso_mean']:.3f} | {r['d_iso_median']:.3f} | {r['d_conf_median']:.3f} "
+        return (f"| {label} | {budget} | {its} | {r['d_iso_mean']:.3f} | {r['d_iso_median']:.3f} | {r['d_iso_p99']:.1f} "
+                f"| {r['fitted']['d_iso_mean']:.2f} | {r['d_conf_median']:.3f} "
                 f"| {100 * r['flipped_fraction']:.3f} | {r['keypoint_error_rel']:.4f} | "
                 f"{r.get('heldout_keypoint_error_rel', float('nan')):.4f} | {r['coverage']:.3f} | {r['boundary_error']:.4f} |")
 
@@ -123,7 +126,7 @@ def _plot(rows, proxy: float, path: Path) -> None:
     ax.axhline(proxy, color="gray", ls="--", label="proxy (h = R)")
     ax.set_xscale("symlog", linthresh=10)
     ax.set_xlabel("optimisation time, s (2-core CPU)")
-    ax.set_ylabel("D_iso mean (area-weighted)")
+    ax.set_ylabel("D_iso mean of the delivered map (area-weighted)")
     ax.set_title("teddy_1 → teddy_2")
     ax.legend()
     fig.tight_layout()

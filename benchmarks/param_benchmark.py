@@ -1,6 +1,6 @@
 """Benchmark: neural parameterisation (`parametrize`, iso, free boundary) against libigl SLIM free boundary.
 
-    .venv/bin/python benchmarks/param_benchmark.py [--fit-budget 30] [--budget 60]
+    .venv/bin/python benchmarks/param_benchmark.py [--fit-budget 30] [--budget 120]
 
 On spot, cow, woody and homer (../shared/data/meshes): prepare, fit (fast),
 then parametrize; SLIM free boundary (100 iterations) and the prepared input map
@@ -25,7 +25,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--meshes", nargs="+", default=["spot", "cow", "woody", "homer"])
     ap.add_argument("--fit-budget", type=float, default=30.0)
-    ap.add_argument("--budget", type=float, default=60.0)
+    ap.add_argument("--budget", type=float, default=120.0)
     a = ap.parse_args()
     rows = []
     for name in a.meshes:
