@@ -73,20 +73,23 @@ def test_identity_map_has_isometric_distortion(spheres):
     assert m["boundary_error"] == pytest.approx(sag, rel=0.1)
 
 
+class _Half(torch.nn.Module):
+    """H(p) = p / 2 with its Jacobian."""
+
+    R = torch.eye(2)
+
+    def forward(self, p):
+        return 0.5 * p
+
+    def forward_with_jacobian(self, p):
+        return 0.5 * p, 0.5 * torch.eye(2).expand(p.shape[0], 2, 2)
+
+
 def test_delivered_distortion_of_a_scaled_map_matches_the_closed_form(spheres):
     """H = 0.5 p from a surface onto itself: slow reference from the mesh's own per-face Jacobians."""
     src = spheres["src"]
 
-    class Half(torch.nn.Module):
-        R = torch.eye(2)
-
-        def forward(self, p):
-            return 0.5 * p
-
-        def forward_with_jacobian(self, p):
-            return 0.5 * p, 0.5 * torch.eye(2).expand(p.shape[0], 2, 2)
-
-    m = evaluate_pair(Half(), src, src, None, None, samples=4000, seed=5)
+    m = evaluate_pair(_Half(), src, src, None, None, samples=4000, seed=5)
     s = src.surface
     smp = s.sample_surface(4000, seed=5)
     faces_t, _ = locate_uv(s.F, s.UV, 0.5 * smp.uv)
@@ -102,16 +105,7 @@ def test_delivered_distortion_of_a_scaled_map_matches_the_closed_form(spheres):
 def test_coverage_and_boundary_of_a_shrunk_map(spheres):
     src = spheres["src"]
 
-    class Half(torch.nn.Module):
-        R = torch.eye(2)
-
-        def forward(self, p):
-            return 0.5 * p
-
-        def forward_with_jacobian(self, p):
-            return 0.5 * p, 0.5 * torch.eye(2).expand(p.shape[0], 2, 2)
-
-    m = evaluate_pair(Half(), src, src, None, None, samples=20000)
+    m = evaluate_pair(_Half(), src, src, None, None, samples=20000)
     assert m["coverage"] == pytest.approx(0.25, abs=0.03)
     assert m["boundary_error"] == pytest.approx(0.5, abs=0.01)
     assert m["flipped_fraction"] == 0.0
