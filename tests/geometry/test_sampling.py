@@ -95,4 +95,7 @@ def test_locate_uv_snaps_outside_points_to_the_closest_triangle(param):
         return best
     d = np.array([dist(UV[f]) for f in F])
     assert dist(UV[F[faces[0]]]) == pytest.approx(d.min(), abs=1e-12)
-    assert np.allclose(np.einsum("k,kd->d", bary[0], UV[F[faces[0]]]), q)   # barycentrics extrapolate exactly
+    # the barycentrics are those of the closest point: on the triangle, at the closest distance
+    assert (bary[0] >= 0).all() and bary[0].sum() == pytest.approx(1.0)
+    x = np.einsum("k,kd->d", bary[0], UV[F[faces[0]]])
+    assert np.linalg.norm(q - x) == pytest.approx(d.min(), abs=1e-9)

@@ -77,9 +77,9 @@ def locate_uv(F: np.ndarray, UV: np.ndarray, uv: np.ndarray, *, snap: bool = Fal
     Parameters
     ----------
     F : (#F, 3), UV : (#V, 2) a flip-free parameterisation, uv : (N, 2) queries.
-    snap : give points outside the parameterisation the closest triangle (e.g. points
-        in the sliver between a boundary polygon and its circle); their barycentrics
-        then extrapolate slightly (some are negative).
+    snap : give points outside the parameterisation the closest triangle and the
+        barycentrics of their closest point on it (e.g. points in the sliver between a
+        boundary polygon and its circle), so every result lies on the mesh.
 
     Returns
     -------
@@ -97,9 +97,11 @@ def locate_uv(F: np.ndarray, UV: np.ndarray, uv: np.ndarray, *, snap: bool = Fal
 
         miss = faces < 0
         V3 = np.c_[UV, np.zeros(len(UV))]
-        _, f2, _ = igl.point_mesh_squared_distance(np.c_[uv[miss], np.zeros(int(miss.sum()))], V3,
-                                                   np.ascontiguousarray(F, dtype=np.int64))
+        _, f2, closest = igl.point_mesh_squared_distance(np.c_[uv[miss], np.zeros(int(miss.sum()))], V3,
+                                                         np.ascontiguousarray(F, dtype=np.int64))
         faces[miss] = np.asarray(f2, dtype=np.int64)
+        uv = uv.copy()
+        uv[miss] = np.asarray(closest)[:, :2]   # barycentrics of the closest point: on the triangle
     bary = np.zeros((uv.shape[0], 3))
     ok = faces >= 0
     if ok.any():
@@ -110,6 +112,9 @@ def locate_uv(F: np.ndarray, UV: np.ndarray, uv: np.ndarray, *, snap: bool = Fal
         l1 = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
         l2 = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
         bary[ok] = np.stack([1 - l1 - l2, l1, l2], axis=1)
+    if snap:
+        bary = np.clip(bary, 0.0, 1.0)   # rounding at the closest point's edge
+        bary /= bary.sum(axis=1, keepdims=True)
     return faces, bary
 
 
