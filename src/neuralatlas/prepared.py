@@ -78,6 +78,40 @@ class PreparedSurface:
 
         return pl_surface_jacobians(self.V, self.F, self.UV)
 
+    @cached_property
+    def seam_twins(self) -> np.ndarray:
+        """(#T, 2, 2): the two cut-mesh copies of each cut edge (:func:`~neuralatlas.geometry.cut.seam_twins`)."""
+        from .geometry.cut import seam_twins
+
+        return seam_twins(self.seam, self.J)
+
+    def points_of_uv(self, uv):
+        """The mesh map f(uv) (N, 3) at domain points (N, 2), differentiable in uv if it is a tensor.
+
+        On the face containing uv (the closest one outside the domain), f(uv) = V[F[t, 0]] +
+        J_t (uv − UV[F[t, 0]]), J_t the face's Jacobian (:attr:`surface_jacobians`).
+        """
+        import torch
+
+        if not torch.is_tensor(uv):
+            f, b = self.locate_uv(np.asarray(uv, dtype=np.float64), snap=True)
+            return np.einsum("nk,nkd->nd", b, self.V[self.F[f]])
+        f, _ = self.locate_uv(uv.detach().cpu().double().numpy(), snap=True)
+        v0 = self.F[f, 0]
+        x0 = torch.as_tensor(self.V[v0], dtype=uv.dtype, device=uv.device)
+        u0 = torch.as_tensor(self.UV[v0], dtype=uv.dtype, device=uv.device)
+        Jt = torch.as_tensor(self.surface_jacobians[f], dtype=uv.dtype, device=uv.device)
+        return x0 + (Jt @ (uv - u0).unsqueeze(-1)).squeeze(-1)
+
+    @cached_property
+    def uv_locator(self) -> _sampling.UVLocator:
+        """A point locator over the UV triangles (built once)."""
+        return _sampling.UVLocator(self.F, self.UV)
+
+    def locate_uv(self, uv: np.ndarray, *, snap: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Faces (N,) and barycentrics (N, 3) of domain points (N, 2); see :func:`~neuralatlas.geometry.sampling.locate_uv`."""
+        return self.uv_locator(uv, snap=snap)
+
     def to_input_coordinates(self, X: np.ndarray) -> np.ndarray:
         """Normalised → the user's original coordinates, (N, 3)."""
         return self.transform.invert(X)

@@ -99,3 +99,18 @@ def test_locate_uv_snaps_outside_points_to_the_closest_triangle(param):
     assert (bary[0] >= 0).all() and bary[0].sum() == pytest.approx(1.0)
     x = np.einsum("k,kd->d", bary[0], UV[F[faces[0]]])
     assert np.linalg.norm(q - x) == pytest.approx(d.min(), abs=1e-9)
+
+
+def test_a_reused_locator_answers_like_a_fresh_one(param):
+    """UVLocator keeps its trapezoid map and AABB tree across queries; answers must not depend on history."""
+    from neuralatlas.geometry import UVLocator
+
+    V, F, UV = param
+    loc = UVLocator(F, UV)
+    rng = np.random.default_rng(8)
+    for _ in range(3):
+        q = rng.uniform(-1.1, 1.1, (300, 2))
+        f1, b1 = loc(q, snap=True)
+        f2, b2 = locate_uv(F, UV, q, snap=True)
+        assert np.array_equal(f1, f2) and np.allclose(b1, b2, atol=1e-12)
+        assert (f1 >= 0).all()

@@ -32,7 +32,7 @@ from scipy.sparse.csgraph import dijkstra, minimum_spanning_tree
 from ..errors import TopologyError
 from .topology import boundary_loops, euler_characteristic, topology_report, unique_edges
 
-__all__ = ["CutResult", "edge_visibility_cost", "cut_graph", "cut_to_disk", "seam_edges", "path_through_vertices"]
+__all__ = ["CutResult", "edge_visibility_cost", "cut_graph", "cut_to_disk", "seam_edges", "seam_twins", "path_through_vertices"]
 
 logger = logging.getLogger(__name__)
 
@@ -287,3 +287,26 @@ def seam_edges(F_cut: np.ndarray, J: np.ndarray, cut_edges: np.ndarray) -> np.nd
     key_cut = set(map(tuple, cut_edges.tolist()))
     mask = np.array([tuple(e) in key_cut for e in orig.tolist()], dtype=bool)
     return B[mask]
+
+
+def seam_twins(seam: np.ndarray, J: np.ndarray) -> np.ndarray:
+    """The two sides of each cut edge: (#T, 2, 2) int64, ``T[k, 0] = (a0, a1)``, ``T[k, 1] = (b0, b1)``.
+
+    ``seam``: (#S, 2) cut-mesh seam edges (:func:`seam_edges`), ``J``: cut-mesh → uncut vertex.
+    Both edges of a twin are copies of one uncut edge, ordered so that ``J[a0] == J[b0]`` and
+    ``J[a1] == J[b1]``: the point at parameter t on (a0, a1) is the point at t on (b0, b1).
+    A seam edge without a twin (a cut that is not closed up) is left out.
+    """
+    seam = np.asarray(seam, dtype=np.int64).reshape(-1, 2)
+    first: dict = {}
+    out = []
+    for a0, a1 in seam.tolist():
+        key = (min(J[a0], J[a1]), max(J[a0], J[a1]))
+        if key in first:
+            b0, b1 = first.pop(key)
+            if J[b0] != J[a0]:
+                b0, b1 = b1, b0
+            out.append(((a0, a1), (b0, b1)))
+        else:
+            first[key] = (a0, a1)
+    return np.asarray(out, dtype=np.int64).reshape(-1, 2, 2)

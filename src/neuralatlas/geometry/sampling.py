@@ -15,7 +15,7 @@ import numpy as np
 from .clean import triangle_areas
 from .distortion import uv_signed_areas
 
-__all__ = ["SurfaceSamples", "sample_domain", "sample_surface", "face_normals", "locate_uv", "uv_of_points",
+__all__ = ["SurfaceSamples", "sample_domain", "sample_surface", "face_normals", "locate_uv", "UVLocator", "uv_of_points",
            "evaluate"]
 
 
@@ -71,6 +71,57 @@ def sample_surface(V: np.ndarray, F: np.ndarray, UV: np.ndarray, n: int, *, seed
     return _sample(V, F, UV, triangle_areas(V, F), n, seed)
 
 
+class UVLocator:
+    """Point location in a flip-free parameterisation (F: #F by 3, UV: #V by 2), built once, queried often.
+
+    Inside the UV triangles it uses matplotlib's trapezoid map; points outside
+    (with ``snap``) go to their closest triangle through an AABB tree (libigl),
+    built on the first such query.
+    """
+
+    def __init__(self, F: np.ndarray, UV: np.ndarray):
+        from matplotlib.tri import Triangulation
+
+        self.F = np.ascontiguousarray(F, dtype=np.int64)
+        self.UV = np.asarray(UV, dtype=np.float64)
+        self._finder = Triangulation(self.UV[:, 0], self.UV[:, 1], triangles=self.F).get_trifinder()
+        self._tree = None
+
+    def _closest(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        import igl
+
+        V3 = np.ascontiguousarray(np.c_[self.UV, np.zeros(len(self.UV))])
+        if self._tree is None:
+            self._tree = igl.AABB()
+            self._tree.init(V3, self.F)
+        _, f, closest = self._tree.squared_distance(V3, self.F, np.ascontiguousarray(np.c_[uv, np.zeros(len(uv))]))
+        return np.asarray(f, dtype=np.int64), np.asarray(closest)[:, :2]
+
+    def __call__(self, uv: np.ndarray, *, snap: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Faces (N,) and barycentrics (N, 3) of query points uv (N, 2); see :func:`locate_uv`."""
+        F, UV = self.F, self.UV
+        uv = np.asarray(uv, dtype=np.float64)
+        faces = np.asarray(self._finder(uv[:, 0], uv[:, 1]), dtype=np.int64)
+        if snap and (faces < 0).any():
+            miss = faces < 0
+            uv = uv.copy()
+            faces[miss], uv[miss] = self._closest(uv[miss])   # barycentrics of the closest point: on the triangle
+        bary = np.zeros((uv.shape[0], 3))
+        ok = faces >= 0
+        if ok.any():
+            t = UV[F[faces[ok]]]
+            a, b, c = t[:, 0], t[:, 1], t[:, 2]
+            v0, v1, v2 = b - a, c - a, uv[ok] - a
+            den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+            l1 = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
+            l2 = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
+            bary[ok] = np.stack([1 - l1 - l2, l1, l2], axis=1)
+        if snap:
+            bary = np.clip(bary, 0.0, 1.0)   # rounding at the closest point's edge
+            bary /= bary.sum(axis=1, keepdims=True)
+        return faces, bary
+
+
 def locate_uv(F: np.ndarray, UV: np.ndarray, uv: np.ndarray, *, snap: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Find the UV triangle containing each query point.
 
@@ -85,37 +136,10 @@ def locate_uv(F: np.ndarray, UV: np.ndarray, uv: np.ndarray, *, snap: bool = Fal
     -------
     faces : (N,) int64, −1 for points outside the parameterisation (unless ``snap``)
     bary : (N, 3) barycentric coordinates (undefined where faces == −1)
+
+    For many queries on one mesh build a :class:`UVLocator` once.
     """
-    from matplotlib.tri import Triangulation
-
-    tri = Triangulation(UV[:, 0], UV[:, 1], triangles=F)
-    finder = tri.get_trifinder()
-    uv = np.asarray(uv, dtype=np.float64)
-    faces = np.asarray(finder(uv[:, 0], uv[:, 1]), dtype=np.int64)
-    if snap and (faces < 0).any():
-        import igl
-
-        miss = faces < 0
-        V3 = np.c_[UV, np.zeros(len(UV))]
-        _, f2, closest = igl.point_mesh_squared_distance(np.c_[uv[miss], np.zeros(int(miss.sum()))], V3,
-                                                         np.ascontiguousarray(F, dtype=np.int64))
-        faces[miss] = np.asarray(f2, dtype=np.int64)
-        uv = uv.copy()
-        uv[miss] = np.asarray(closest)[:, :2]   # barycentrics of the closest point: on the triangle
-    bary = np.zeros((uv.shape[0], 3))
-    ok = faces >= 0
-    if ok.any():
-        t = UV[F[faces[ok]]]
-        a, b, c = t[:, 0], t[:, 1], t[:, 2]
-        v0, v1, v2 = b - a, c - a, uv[ok] - a
-        den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
-        l1 = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
-        l2 = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
-        bary[ok] = np.stack([1 - l1 - l2, l1, l2], axis=1)
-    if snap:
-        bary = np.clip(bary, 0.0, 1.0)   # rounding at the closest point's edge
-        bary /= bary.sum(axis=1, keepdims=True)
-    return faces, bary
+    return UVLocator(F, UV)(uv, snap=snap)
 
 
 def uv_of_points(V: np.ndarray, F: np.ndarray, UV: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
