@@ -58,3 +58,23 @@ def test_build_network_round_trip_and_rejects_typos():
         build_network({"kind": "mlpp"})
     with pytest.raises(ValueError, match="unknown mlp options"):
         build_network({"kind": "mlp", "hiden": 3})
+
+
+@pytest.mark.parametrize("in_dim,layers", [(2, 4), (5, 3), (3, 1)])
+def test_mlp_jacobian_rows_match_the_per_point_product_and_autograd(in_dim, layers):
+    """The stacked-rows Jacobian against a slow reference and autograd, also with extra (non-uv) inputs."""
+    torch.manual_seed(0)
+    m = MLP(MLPConfig(in_dim=in_dim, out_dim=3, hidden=16, layers=layers, beta=7.0)).double()
+    x = torch.randn(40, in_dim, dtype=torch.float64, requires_grad=True)
+    y, J = m.forward_with_jacobian(x)
+    y_ref, J_ref = m.forward_with_jacobian_reference(x)
+    assert torch.allclose(y, m(x)) and torch.allclose(y, y_ref)
+    assert torch.allclose(J, J_ref, atol=1e-12)
+    auto = torch.autograd.functional.jacobian(lambda z: m(z).sum(0), x).permute(1, 0, 2)[..., :2]
+    assert torch.allclose(J, auto, atol=1e-10)
+    # second order: gradients of a Jacobian loss w.r.t. the weights agree with the reference's
+    ps = list(m.parameters())
+    g1 = torch.autograd.grad(J.square().sum(), ps, allow_unused=True, materialize_grads=True)
+    g2 = torch.autograd.grad(m.forward_with_jacobian_reference(x)[1].square().sum(), ps, allow_unused=True,
+                             materialize_grads=True)
+    assert all(torch.allclose(a, b, atol=1e-9) for a, b in zip(g1, g2))

@@ -64,6 +64,31 @@ class MLP(nn.Module):
         return x
 
     def forward_with_jacobian(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """(y (N, out_dim), ∂y/∂(x₀, x₁) (N, out_dim, 2)): the derivative w.r.t. the first two inputs.
+
+        The two tangent vectors travel as 2N extra rows through the same matrix products
+        (N × width per layer, no per-point Jacobian product): after the first layer they are
+        σ'(z) ⊙ W[:, k]; ``forward_with_jacobian_reference`` is the per-point version.
+        """
+        n = x.shape[0]
+        lin = self.linears
+        W0 = lin[0].weight
+        z = lin[0](x)
+        if len(lin) == 1:
+            return z, W0[:, :2].to(x.dtype).expand(n, -1, -1)
+        x, d = _softplus_with_grad(z, self.cfg.beta)
+        T = torch.cat([d * W0[:, 0], d * W0[:, 1]])            # (2N, width): ∂/∂x₀ rows, then ∂/∂x₁
+        for k in range(1, len(lin)):
+            W = lin[k].weight
+            Z = torch.cat([x, T]) @ W.T
+            z, T = Z[:n] + lin[k].bias, Z[n:]
+            if k < len(lin) - 1:
+                x, d = _softplus_with_grad(z, self.cfg.beta)
+                T = T * torch.cat([d, d])
+        return z, torch.stack([T[:n], T[n:]], dim=-1)
+
+    def forward_with_jacobian_reference(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """The same as :meth:`forward_with_jacobian` by per-point Jacobian products (slow; for tests)."""
         J = torch.eye(self.cfg.in_dim, 2, dtype=x.dtype, device=x.device).expand(x.shape[0], -1, -1)
         for k, lin in enumerate(self.linears):
             x, J = _linear_jac(lin, x, J)
