@@ -32,10 +32,11 @@ def test_mesh_uv_metrics_closed_forms():
     assert m["flipped_triangles"] == 0
 
 
-@pytest.mark.parametrize("source_jacobian", ["mesh", "fitted"])
-def test_free_boundary_iso_recovers_an_isometry(flat_phi, source_jacobian):
-    res = parametrize(flat_phi, ParametrizeConfig(steps=300, batch_size=2048, source_jacobian=source_jacobian),
-                      slim_iterations=30)
+@pytest.mark.parametrize("source_jacobian,discretisation", [("mesh", "samples"), ("fitted", "samples"),
+                                                            ("mesh", "faces")])
+def test_free_boundary_iso_recovers_an_isometry(flat_phi, source_jacobian, discretisation):
+    res = parametrize(flat_phi, ParametrizeConfig(steps=300, batch_size=2048, source_jacobian=source_jacobian,
+                                                  discretisation=discretisation), slim_iterations=30)
     m = res.meta["metrics"]
     assert m["flipped_triangles"] == 0
     assert m["input"]["d_iso_mean"] > 4.5
@@ -63,6 +64,35 @@ def test_bad_options():
         ParametrizeConfig(boundary="disk")
     with pytest.raises(NeuralAtlasError, match="unknown source_jacobian"):
         ParametrizeConfig(source_jacobian="exact")
+    with pytest.raises(NeuralAtlasError, match="unknown discretisation"):
+        ParametrizeConfig(discretisation="triangles")
+
+
+@pytest.mark.parametrize("energy", ["iso", "conf"])
+def test_pl_distortion_matches_the_mesh_metrics_of_the_mapped_uvs(flat_phi, energy):
+    """The torch PL energy of h on the faces against the numpy reference on the UVs h(UV)."""
+    from neuralatlas.geometry.distortion import conformal_distortion, symmetric_dirichlet
+    from neuralatlas.geometry.clean import triangle_areas
+    from neuralatlas.maps.parametrize import pl_distortion
+    from neuralatlas.maps.planar import PlanarMapConfig, ResidualPlanarMap
+
+    s = flat_phi.surface
+    torch.manual_seed(1)
+    h = ResidualPlanarMap(PlanarMapConfig(beta=30.0)).double()
+    with torch.no_grad():
+        for p in h.parameters():
+            p.mul_(3.0)   # far from the identity, still flip-free on this mesh (checked below)
+        UV2 = h(torch.as_tensor(s.UV)).numpy()
+    E, D = pl_distortion(s.UV, s.V, s.F, energy=energy, dtype=torch.float64)(h)
+    assert mesh_uv_metrics(s.V, s.F, UV2)["flipped_triangles"] == 0
+    if energy == "iso":
+        ref = symmetric_dirichlet(s.V, s.F, UV2)
+    else:   # Eq. 3 = (σ₁² − σ₂²)² / (σ₁⁴ + σ₂⁴) = (r² − 4) / (r² − 2) with r = σ₁/σ₂ + σ₂/σ₁
+        r = conformal_distortion(s.V, s.F, UV2)
+        ref = (r ** 2 - 4) / (r ** 2 - 2)
+    A = triangle_areas(s.V, s.F)
+    assert np.allclose(D.detach().numpy(), ref, rtol=1e-8)
+    assert float(E) == pytest.approx(np.sum(A * ref) / A.sum(), rel=1e-10)
 
 
 def test_save_load_and_cli(flat_phi, tmp_path):
