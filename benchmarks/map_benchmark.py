@@ -85,14 +85,15 @@ def main() -> None:
                      "proxy": m["proxy"], "trace": trace, "warnings": pair.meta["warnings"]})
         print(f"done {name} {budget}", flush=True)
     head = ("| settings | budget s | its | D_iso mean | D_iso median | D_iso p99 | D_iso mean, fitted maps | D_conf median "
-            "| flipped % | keypoint err | held-out err | coverage | boundary err |")
+            "| flipped % | keypoint err | held-out err | seam gap | coverage | boundary err |")
     lines = [head, "|" + "|".join(["---"] * (head.count("|") - 1)) + "|"]
 
     def row(label, r, budget="", its=""):
         return (f"| {label} | {budget} | {its} | {r['d_iso_mean']:.3f} | {r['d_iso_median']:.3f} | {r['d_iso_p99']:.1f} "
                 f"| {r['fitted']['d_iso_mean']:.2f} | {r['d_conf_median']:.3f} "
                 f"| {100 * r['flipped_fraction']:.3f} | {r['keypoint_error_rel']:.4f} | "
-                f"{r.get('heldout_keypoint_error_rel', float('nan')):.4f} | {r['coverage']:.3f} | {r['boundary_error']:.4f} |")
+                f"{r.get('heldout_keypoint_error_rel', float('nan')):.4f} | {r.get('seam_error_rel') or float('nan'):.4f} "
+                f"| {r['coverage']:.3f} | {r['boundary_error']:.4f} |")
 
     lines.append(row("proxy (h = R)", rows[0]["proxy"]))
     for r in rows:

@@ -82,7 +82,7 @@ class _Half(torch.nn.Module):
         return 0.5 * p
 
     def forward_with_jacobian(self, p):
-        return 0.5 * p, 0.5 * torch.eye(2).expand(p.shape[0], 2, 2)
+        return 0.5 * p, 0.5 * torch.eye(2, dtype=p.dtype).expand(p.shape[0], 2, 2)
 
 
 def test_delivered_distortion_of_a_scaled_map_matches_the_closed_form(spheres):
@@ -325,3 +325,64 @@ def test_the_default_h_can_meet_scattered_keypoint_constraints():
         C.backward()
         opt.step()
     assert float(C.detach()) < 1e-3 * affine
+
+
+def test_the_mesh_objective_is_the_delivered_distortion(spheres):
+    """With jacobians="mesh" the optimised D is the delivered map's: a slow per-sample reference."""
+    from neuralatlas.maps.surface_to_surface import _SourceSampler, _terms
+
+    src = spheres["src"]
+    s = src.surface
+    uv, faces = _SourceSampler(s)(500, np.random.default_rng(2))
+    cfg = PairConfig(jacobians="mesh", eps=0.0)
+    D, *_ = _terms(_Half(), src, src, torch.as_tensor(uv, dtype=torch.float64), cfg, faces)
+    faces_t, _ = locate_uv(s.F, s.UV, 0.5 * uv)
+    ref = []
+    for fs, ft in zip(faces, faces_t):
+        sv = np.linalg.svd(0.5 * s.surface_jacobians[ft] @ np.linalg.pinv(s.surface_jacobians[fs]), compute_uv=False)[:2]
+        ref.append((sv ** 2).sum() + (sv ** -2.0).sum())
+    assert np.allclose(D.numpy(), ref, rtol=1e-9)
+    # the samples are uniform by surface area: face frequencies follow the triangle areas
+    from neuralatlas.geometry import triangle_areas
+
+    _, many = _SourceSampler(s)(200_000, np.random.default_rng(3))
+    A = triangle_areas(s.V, s.F)
+    big = np.argsort(A)[-20:]
+    freq = np.bincount(many, minlength=len(A))[big] / 200_000
+    assert np.allclose(freq, A[big] / A.sum(), rtol=0.2)
+
+
+def test_unknown_jacobians_option_is_an_error():
+    with pytest.raises(NeuralAtlasError, match="jacobians"):
+        PairConfig(jacobians="meshes")
+
+
+def test_seam_twins_are_copies_of_the_same_cut_edges(spheres):
+    s = spheres["src"].surface
+    T = s.seam_twins
+    assert T.shape[0] > 0 and 2 * T.shape[0] == s.seam.shape[0]   # every seam edge has its twin
+    assert np.array_equal(s.J[T[:, 0]], s.J[T[:, 1]])
+    assert np.allclose(s.V[T[:, 0]], s.V[T[:, 1]], atol=1e-12)
+    assert not np.any(np.all(T[:, 0] == T[:, 1], axis=1))       # two different copies
+
+
+def test_mesh_points_of_uv_and_their_gradient(spheres):
+    s = spheres["src"].surface
+    smp = s.sample_domain(200, seed=4)
+    uv = torch.tensor(smp.uv, dtype=torch.float64, requires_grad=True)
+    x = s.points_of_uv(uv)
+    assert np.allclose(x.detach().numpy(), smp.points, atol=1e-10)
+    assert np.allclose(s.points_of_uv(smp.uv), smp.points, atol=1e-10)
+    x.sum().backward()   # the gradient is that of the face's affine map: the column sums of J
+    J = s.surface_jacobians[smp.faces]
+    assert np.allclose(uv.grad.numpy(), J.sum(axis=1), atol=1e-10)
+
+
+def test_seam_error_of_the_identity_is_zero_and_of_a_rotation_is_not(spheres):
+    src = spheres["src"]
+    m = evaluate_pair(CompositeMap(ResidualPlanarMap(), np.eye(2)), src, src, None, None, samples=2000)
+    assert m["seam_error_rel"] == pytest.approx(0.0, abs=1e-6)
+    t = 0.3
+    R = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+    m = evaluate_pair(CompositeMap(ResidualPlanarMap(), R), src, src, None, None, samples=2000)
+    assert m["seam_error_rel"] > 0.01

@@ -84,12 +84,12 @@ def cmd_collection(args: argparse.Namespace) -> int:
         over["steps"] = args.steps
     if args.shapes_per_step is not None:
         over["shapes_per_step"] = args.shapes_per_step
+    if args.jacobians is not None:
+        over["jacobians"] = args.jacobians
     if args.h_hidden is not None or args.h_layers is not None:
-        from dataclasses import asdict
+        from ..maps.surface_to_surface import pair_preset
 
-        from ..maps.planar import PlanarMapConfig
-
-        net = asdict(PlanarMapConfig())
+        net = dict(pair_preset(args.preset).network)   # the preset's h (its Softplus β), resized
         net.update({k: v for k, v in (("hidden", args.h_hidden), ("layers", args.h_layers)) if v is not None})
         over["network"] = net
     cfg = collection_preset(args.preset, **over)
@@ -163,6 +163,9 @@ def register(sub, common: argparse.ArgumentParser) -> argparse.ArgumentParser:
     sc.add_argument("--heldout", nargs="+", metavar="FILE", help="keypoints only measured, one file per shape")
     sc.add_argument("--energy", choices=["iso", "conf"], default="iso")
     sc.add_argument("--preset", choices=["fast", "paper"], default="fast")
+    sc.add_argument("--jacobians", choices=["mesh", "fitted"],
+                    help="J_φi in the distortion: the meshes' exact per-face Jacobians or the fitted maps' "
+                         "(default: the preset's)")
     sc.add_argument("--budget", type=float, default=240.0, help="seconds for the g_i (default 240)")
     sc.add_argument("--steps", type=int, help="exact number of steps (reproducible; overrides --budget)")
     sc.add_argument("--shapes-per-step", type=int, help="shapes drawn per step, all their pairs used (default 4)")

@@ -198,7 +198,8 @@ def cmd_parametrize(args: argparse.Namespace) -> int:
 
     phi = _load_map(args.map)
     cfg = ParametrizeConfig(energy=args.energy, boundary=args.boundary, budget_s=args.budget, steps=args.steps,
-                            source_jacobian=args.source_jacobian)
+                            source_jacobian=args.source_jacobian,
+                            **({"discretisation": args.discretisation} if args.discretisation else {}))
     t0 = time.perf_counter()
     res = parametrize(phi, cfg, seed=args.seed, progress=not args.json)
     res.meta["command"] = args.command_line
@@ -273,7 +274,8 @@ def cmd_map(args: argparse.Namespace) -> int:
             raise NeuralAtlasError("give both --heldout-src and --heldout-tgt")
         held = (read_keypoints(args.heldout_src), read_keypoints(args.heldout_tgt))
     cfg = pair_preset(args.preset, energy=args.energy, budget_s=args.budget,
-                      **({"steps": args.steps} if args.steps is not None else {}))
+                      **({"steps": args.steps} if args.steps is not None else {}),
+                      **({"jacobians": args.jacobians} if args.jacobians else {}))
     pair = map_surfaces(src, tgt, kps, kpt, cfg, seed=args.seed, heldout=held)
     pair.meta["command"] = args.command_line
     pair.save(args.output)
@@ -471,6 +473,9 @@ def build_parser() -> argparse.ArgumentParser:
     spz.add_argument("--source-jacobian", choices=["mesh", "fitted"], default="mesh",
                      help="J_φ in the distortion: the prepared mesh's exact per-face Jacobian (default) or the "
                           "fitted map's (the paper's formulation)")
+    spz.add_argument("--discretisation", choices=["samples", "faces"],
+                     help="where the distortion is evaluated: random surface samples (the paper) or the prepared "
+                          "mesh's triangles, the PL map the result is judged by (default: ParametrizeConfig's)")
     spz.add_argument("--budget", type=float, default=120.0, help="seconds of optimisation (default 120)")
     spz.add_argument("--steps", type=int)
     spz.add_argument("--seed", type=int, default=0)
@@ -492,6 +497,9 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--heldout-tgt")
     sm.add_argument("--energy", choices=["iso", "conf"], default="iso")
     sm.add_argument("--preset", choices=["fast", "paper"], default="fast")
+    sm.add_argument("--jacobians", choices=["mesh", "fitted"],
+                    help="J_φ, J_ψ in the distortion: the meshes' exact per-face Jacobians (the map transfer "
+                         "delivers; fast's default) or the fitted maps' (the paper's formulation; paper's default)")
     sm.add_argument("--budget", type=float, default=120.0, help="seconds for h (default 120)")
     sm.add_argument("--fit-budget", type=float, default=20.0, help="seconds per surface fit when given meshes")
     sm.add_argument("--steps", type=int)

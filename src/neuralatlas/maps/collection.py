@@ -43,7 +43,13 @@ shapes and all unordered pairs {i, j} ⊂ S, so a step costs |S| evaluations of
   k at the same angle on every disk) and those of interior keypoints are optimised too,
   starting at mean_i R_iᵀ P_{i,k}.
 * B = λ_B E_{|u|=1} (|g_i(u)| − 1)² (Eq. 5) plus λ_B (|g_i(u)| − 1)²₊ at the samples;
-* G = λ_inv E fold_barrier(J_{g_i}) (Eq. 6).
+* G = λ_inv E fold_barrier(J_{g_i}) (Eq. 6);
+* S = λ_S E |f_i(g_i(p_a)) − f_i(g_i(p_b))|² over random points of shape 0's cut (copies p_a, p_b
+  in Ω_0 = Ω_c, f_i shape i's mesh map; with ``fix_reference`` only): every F_{0→i}, and with it
+  every F_{i→j}, is continuous across the cuts (see :class:`PairConfig` ``seam_weight``).
+
+With ``jacobians="mesh"`` (the fast preset) J_{φ_i} is the exact per-face Jacobian of shape
+i's prepared mesh at g_i(u), so D is the distortion of the maps ``transfer`` delivers.
 
 Gauge. The pairwise maps only depend on g_j ∘ g_i⁻¹, so the common domain is defined up
 to a diffeomorphism σ of the disk (g_i → g_i ∘ σ for all i changes no F_{i→j}). Left free,
@@ -92,7 +98,7 @@ from .parametrize import regular_points
 from .planar import PlanarMapConfig, ResidualPlanarMap
 from .schedule import StepBudget, finite_gradients
 from .surface_map import NeuralSurfaceMap
-from .surface_to_surface import CompositeMap, PairConfig, _sample_source, evaluate_pair, fit_rotation, pair_preset
+from .surface_to_surface import CompositeMap, PairConfig, _clamped, _mesh_target_jacobians, _sample_source, _seam_points, evaluate_pair, fit_rotation, pair_preset
 
 __all__ = ["CollectionConfig", "collection_preset", "forward_with_jacobian", "DomainInverse", "InducedPairMap", "SurfaceCollection",
            "optimize_collection", "map_collection", "evaluate_collection", "cycle_errors", "render_collection",
@@ -143,30 +149,9 @@ def collection_preset(name: str, **overrides) -> CollectionConfig:
 
 # ----------------------------------------------------------------------------- g and its Jacobian
 def forward_with_jacobian(g: CompositeMap, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(g(u) (N, 2), J_g(u) (N, 2, 2)) for g = h ∘ R with h a :class:`ResidualPlanarMap`.
-
-    The same values as ``g.forward_with_jacobian(u)`` (differentiable too), computed with
-    one matrix product per layer on the stacked rows [x; ∂x/∂u; ∂x/∂v] (3N, width), which is
-    several times faster on the CPU than the per-point Jacobian product of the generic MLP.
-    """
-    R = g.R.to(u.dtype)
-    x = u @ R.T
-    n = x.shape[0]
-    lin = g.h.mlp.linears
-    beta = g.h.mlp.cfg.beta
-    Z = torch.cat([x, R[:, 0].expand(n, 2), R[:, 1].expand(n, 2)])  # rows: x, ∂x/∂u, ∂x/∂v
-    for k, layer in enumerate(lin):
-        W = layer.weight.to(u.dtype)
-        Z = Z @ W.T
-        z = Z[:n] + layer.bias.to(u.dtype)
-        if k < len(lin) - 1:
-            d = torch.sigmoid(beta * z)
-            Z = torch.cat([torch.nn.functional.softplus(z, beta=beta), d * Z[n:2 * n], d * Z[2 * n:]])
-        else:
-            Z = torch.cat([z, Z[n:]])
-    y = x + Z[:n]
-    J = torch.stack([Z[n:2 * n], Z[2 * n:]], dim=-1) + R
-    return y, J
+    """(g(u) (N, 2), J_g(u) (N, 2, 2)) for g = h ∘ R: ``g.forward_with_jacobian(u)``, kept as a function
+    (the MLP carries the tangent vectors as extra rows of its matrix products)."""
+    return g.forward_with_jacobian(u)
 
 
 # ----------------------------------------------------------------------------- inversion
@@ -411,16 +396,23 @@ def _uniform_disk(n: int, rng: np.random.Generator) -> np.ndarray:
     return np.c_[r * np.cos(t), r * np.sin(t)]
 
 
-def _shape_terms(g, phi, u: torch.Tensor):
-    """Everything a step needs from one shape at common samples u (N, 2)."""
+def _shape_terms(g, phi, u: torch.Tensor, jacobians: str = "fitted"):
+    """Everything a step needs from one shape at common samples u (N, 2).
+
+    ``jacobians="mesh"``: J_{φ_i} is that of shape i's mesh map at the face containing g_i(u)
+    (the map the collection delivers); ``"fitted"``: the fitted φ_i's.
+    """
     q, Jg = forward_with_jacobian(g, u)
     r = q.norm(dim=1)
     inside = r <= 1.0
     qc = torch.where(inside[:, None], q, q / r.clamp_min(1e-12)[:, None])
-    _, Jphi = phi.forward_with_jacobian(qc)
+    if jacobians == "mesh":
+        Jphi = _mesh_target_jacobians(phi, qc)
+    else:
+        _, Jphi = phi.forward_with_jacobian(qc)
     J = Jphi @ Jg
     with torch.no_grad():
-        regular = regular_points(Jphi)
+        regular = regular_points(Jphi) if jacobians != "mesh" else torch.ones_like(inside)
         area = torch.sqrt(det_2x2(first_fundamental_form(J)).clamp_min(0.0))
         area = area / area[inside & regular].mean().clamp_min(1e-12) if (inside & regular).any() else area
     return {"J": J, "ok": inside & regular, "area": area, "fold": fold_barrier(Jg).mean(),
@@ -467,6 +459,9 @@ def optimize_collection(maps: Sequence[NeuralSurfaceMap], P: Sequence[np.ndarray
     energy = (lambda M: symmetric_dirichlet(M, eps=pc.eps)) if pc.energy == "iso" else conformal_energy
     t0 = time.perf_counter()
     budget = StepBudget(steps=pc.steps, budget_s=pc.budget_s, final_ratio=pc.lr_final_ratio)
+    # continuity across shape 0's cut (Ω_c = Ω_0): both copies of a cut point of S_0 land on one
+    # point of every S_i, so every F_{0→i}, and with it every F_{i→j}, is continuous across the cuts
+    seam = pc.seam_weight > 0 and cfg.fix_reference and maps[0].surface.seam_twins.shape[0] > 0
     step, history, skipped = 0, [], 0
     while not budget.done(step):
         for grp in opt.param_groups:
@@ -478,9 +473,9 @@ def optimize_collection(maps: Sequence[NeuralSurfaceMap], P: Sequence[np.ndarray
             u = torch.as_tensor(_uniform_disk(pc.batch_size, rng), dtype=torch.float32)
         t = 2 * np.pi * rng.random(pc.boundary_samples)
         ub = torch.as_tensor(np.c_[np.cos(t), np.sin(t)], dtype=torch.float32)
-        terms = {i: _shape_terms(g[i], maps[i], u) for i in S}
+        terms = {i: _shape_terms(g[i], maps[i], u, pc.jacobians) for i in S}
         # u's density is a_ref (area factor of the reference: 1 on Ω_c, a_0 with fix_reference)
-        ref = terms[0]["area"] if 0 in terms else (_shape_terms(g[0], maps[0], u)["area"] if cfg.fix_reference
+        ref = terms[0]["area"] if 0 in terms else (_shape_terms(g[0], maps[0], u, pc.jacobians)["area"] if cfg.fix_reference
                                                    else None)
         Ds = []
         for i, j in itertools.combinations(S, 2):
@@ -501,6 +496,11 @@ def optimize_collection(maps: Sequence[NeuralSurfaceMap], P: Sequence[np.ndarray
         C = (torch.stack([((g[i](Cfull) - Pt[i]) ** 2).sum() for i in trained]).mean() if K
              else torch.zeros(()))
         loss = D + pc.fold_weight * G + pc.boundary_weight * (B + out) + pc.keypoint_weight * C
+        if seam:
+            ua, ub = (torch.as_tensor(x, dtype=torch.float32) for x in _seam_points(maps[0].surface, pc.seam_samples, rng))
+            Sg = torch.stack([((maps[i].surface.points_of_uv(_clamped(g[i](ua)))
+                                - maps[i].surface.points_of_uv(_clamped(g[i](ub)))) ** 2).sum(1).mean() for i in St]).mean()
+            loss = loss + pc.seam_weight * Sg
         if not torch.isfinite(loss):
             raise NeuralAtlasError(f"collection optimisation diverged at step {step}; try a lower learning rate")
         opt.zero_grad(set_to_none=True)
@@ -514,7 +514,7 @@ def optimize_collection(maps: Sequence[NeuralSurfaceMap], P: Sequence[np.ndarray
         if step % 25 == 0 or step == 1:
             history.append({"step": step, "seconds": round(time.perf_counter() - t0, 3), "loss": float(loss.detach()),
                             "distortion": float(D.detach()), "keypoints": float(C.detach()),
-                            "boundary": float(B.detach())})
+                            "boundary": float(B.detach()), **({"seam": float(Sg.detach())} if seam else {})})
         if callback is not None:
             callback(step, g)
     C_np = torch.cat([fixed, free]).detach().double().numpy()
@@ -576,7 +576,7 @@ def _keypoint_data(maps, keypoints, heldout):
 
 
 _MEANS = ("d_iso_median", "d_iso_mean", "d_conf_median", "flipped_fraction", "keypoint_error_rel",
-          "heldout_keypoint_error_rel", "coverage", "outside_fraction")
+          "heldout_keypoint_error_rel", "coverage", "outside_fraction", "seam_error_rel")
 
 
 def _pair_figures(pairs: dict) -> dict:
@@ -783,7 +783,7 @@ def _table_rows(m: dict) -> dict:
         rows[{"pairwise": "independent pairwise maps", "proxy": "proxy (rotations)"}.get(name, name)] = b
     keys = [("d_iso_median", "D_iso median"), ("d_iso_mean", "D_iso mean"), ("flipped_fraction", "flipped %"),
             ("keypoint_error_rel", "keypoint error"), ("heldout_keypoint_error_rel", "held-out error"),
-            ("cycle_error_rel_max", "cycle error max"), ("cycle_error_rel_mean", "cycle error mean"),
+            ("seam_error_rel", "seam gap"), ("cycle_error_rel_max", "cycle error max"), ("cycle_error_rel_mean", "cycle error mean"),
             ("seconds", "seconds")]
     out = {}
     for name, r in rows.items():

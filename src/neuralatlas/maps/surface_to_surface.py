@@ -9,11 +9,18 @@ R a rotation fitted to the keypoints. Only h is optimised:
 * D: symmetric Dirichlet (``iso``) or conformal (``conf``) energy of f on
   the metric :func:`~neuralatlas.diffgeo.relative_metric` (J_ψ(H(p)) J_H, J_φ(p)),
   averaged over samples uniform by *source surface* area; samples whose
-  image leaves Ω are masked from D and pushed back with λ_B (|H(p)| − 1)²₊;
+  image leaves Ω are masked from D and pushed back with λ_B (|H(p)| − 1)²₊.
+  J_φ, J_ψ are the fitted maps' (``jacobians="fitted"``, the paper) or the exact
+  per-face Jacobians of the prepared meshes (``"mesh"``, the fast preset): then D is
+  the distortion of the map ``transfer`` delivers, ψ_mesh ∘ H ∘ φ_mesh⁻¹;
 * C = λ_C Σᵢ |H(Pᵢ) − Qᵢ|² (Eq. 7), keypoint pre-images P in Ω_S and Q in Ω_T;
 * B = λ_B E_{p∈∂Ω} σ(H(p)), σ the squared signed distance to the unit circle
   (Eq. 5): the boundary slides, the landmark keypoints on it stay put;
-* G = λ_inv E max(−sign(det J_H) exp(−det J_H), 0) (Eq. 6).
+* G = λ_inv E max(−sign(det J_H) exp(−det J_H), 0) (Eq. 6);
+* S = λ_S E |f_T(H(p_a)) − f_T(H(p_b))|² (not in the paper): p_a, p_b the two
+  copies in Ω_S of a random point of the source's cut, f_T the target mesh map.
+  The two sides of a cut slide along ∂Ω independently, so without S the map
+  tears along the cut (``seam_error_rel`` measures the gap).
 
 :func:`evaluate_pair` measures the figures of the paper and of the
 literature on the same samples for the optimised map and for the *proxy*
@@ -71,16 +78,34 @@ class PairConfig:
     fold_weight: float = 1e5         # λ_inv
     eps: float = 0.01
     network: dict = field(default_factory=lambda: asdict(PlanarMapConfig(beta=30.0)))
+    # J_φ and J_ψ in D: "mesh" takes the exact per-face Jacobians of the two prepared meshes, so D
+    # is the distortion of the map ``transfer`` delivers, f = ψ_mesh ∘ H ∘ φ_mesh⁻¹ (J_ψ is located
+    # at H(p) every step; it is piecewise constant, so the gradient flows through J_H); "fitted"
+    # differentiates the fitted maps (the paper). teddy_1 → teddy_2, 180 s, delivered D_iso mean /
+    # median: fitted 13.2 / 4.81 (8.73 after 20 min), mesh 5.15 / 4.59. A fitted φ smooths the
+    # mesh map's z² behaviour at cut endpoints, and the delivered map's mean is decided there.
+    jacobians: str = "mesh"
+    # λ_S: continuity across the source's cut. The two sides of a cut are separate arcs of ∂Ω that
+    # slide independently, so nothing else makes both copies of a cut point land on one target
+    # point; the term is λ_S E |f_T(H(p_a)) − f_T(H(p_b))|² over random cut points (copies p_a,
+    # p_b), f_T the target mesh map. teddy pair, 90 s: mean gap 0.019 of the target diagonal for
+    # the proxy and 0.027 for the map without it, 0.0010 with λ_S = 1e3, 0.0009 with 1e4
+    # (held-out error 0.0593 / 0.0561, proxy 0.0566).
+    seam_weight: float = 1e4
+    seam_samples: int = 256
 
     def __post_init__(self):
         if self.energy not in ("iso", "conf"):
             raise NeuralAtlasError(f"unknown energy {self.energy!r}; choose iso or conf")
+        if self.jacobians not in ("fitted", "mesh"):
+            raise NeuralAtlasError(f"unknown jacobians {self.jacobians!r}; choose fitted or mesh")
 
 
 PAIR_PRESETS = {
     "fast": lambda: PairConfig(),
     "paper": lambda: PairConfig(name="paper", boundary_weight=1e6, keypoint_weight=1e3, fold_weight=1e2, lr=1e-4,
-                                lr_final_ratio=0.0, batch_size=4096, network=asdict(PlanarMapConfig())),
+                                lr_final_ratio=0.0, batch_size=4096, network=asdict(PlanarMapConfig()),
+                                jacobians="fitted", seam_weight=0.0),
 }
 
 
@@ -119,6 +144,23 @@ def _sample_source(src, n: int, rng: np.random.Generator):
     return s.uv
 
 
+class _SourceSampler:
+    """Samples uniform by source surface area: domain points (n, 2) and their faces (n,)."""
+
+    def __init__(self, surface):
+        from ..geometry.clean import triangle_areas
+
+        self.UV, self.F = surface.UV, surface.F
+        self.cdf = np.cumsum(triangle_areas(surface.V, surface.F))
+        self.cdf /= self.cdf[-1]
+
+    def __call__(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        faces = np.minimum(np.searchsorted(self.cdf, rng.random(n)), len(self.cdf) - 1)
+        r1, r2 = np.sqrt(rng.random(n)), rng.random(n)
+        bary = np.stack([1 - r1, r1 * (1 - r2), r1 * r2], axis=1)
+        return np.einsum("nk,nkd->nd", bary, self.UV[self.F[faces]]), faces
+
+
 def _boundary_points(surface, n: int, rng: np.random.Generator) -> np.ndarray:
     B = surface.UV[surface.boundary]
     k = rng.integers(0, B.shape[0], n)
@@ -126,17 +168,59 @@ def _boundary_points(surface, n: int, rng: np.random.Generator) -> np.ndarray:
     return (1 - t) * B[k] + t * B[(k + 1) % B.shape[0]]
 
 
-def _terms(H, src, tgt, p, cfg: PairConfig):
+def _mesh_target_jacobians(tgt, q: torch.Tensor) -> torch.Tensor:
+    """J of the target's mesh map uv ↦ x (N, 3, 2) at domain points q (N, 2) inside Ω (no gradient)."""
+    ft, _ = tgt.surface.locate_uv(q.detach().double().numpy(), snap=True)
+    return torch.as_tensor(tgt.surface.surface_jacobians[ft], dtype=q.dtype)
+
+
+def _seam_points(surface, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """n random points on the source's cut, each as its two domain copies (n, 2), (n, 2)."""
+    T = surface.seam_twins
+    k = rng.integers(0, T.shape[0], n)
+    t = rng.random((n, 1))
+    UV = surface.UV
+    a = (1 - t) * UV[T[k, 0, 0]] + t * UV[T[k, 0, 1]]
+    b = (1 - t) * UV[T[k, 1, 0]] + t * UV[T[k, 1, 1]]
+    return a, b
+
+
+def _clamped(q: torch.Tensor) -> torch.Tensor:
+    r = q.norm(dim=1, keepdim=True)
+    return torch.where(r > 1.0, q / r.clamp_min(1e-12), q)
+
+
+def _seam_gap(H, tgt, ua: torch.Tensor, ub: torch.Tensor) -> torch.Tensor:
+    """|f(x_a) − f(x_b)| (N,) for the two copies ua, ub (N, 2) of points on the source's cut.
+
+    The delivered map sends the two sides of a cut through H separately; it is continuous
+    across the cut exactly when both copies land on the same target point. The target point is
+    the target mesh's f_T(H(p)) (piecewise linear, differentiable in H(p)).
+    """
+    xa = tgt.surface.points_of_uv(_clamped(H(ua)))
+    xb = tgt.surface.points_of_uv(_clamped(H(ub)))
+    return (xa - xb).norm(dim=1)
+
+
+def _terms(H, src, tgt, p, cfg: PairConfig, faces=None):
     q, JH = H.forward_with_jacobian(p)
-    with torch.no_grad():
-        Js = src.jacobian(p)
-        regular = regular_points(Js)
+    mesh = cfg.jacobians == "mesh" and faces is not None
+    if mesh:
+        Js = torch.as_tensor(src.surface.surface_jacobians[faces], dtype=p.dtype)
+        regular = torch.ones(p.shape[0], dtype=torch.bool)
+    else:
+        with torch.no_grad():
+            Js = src.jacobian(p)
+            regular = regular_points(Js)
     r = q.norm(dim=1)
     inside = r <= 1.0
     qc = torch.where(inside[:, None], q, q / r.clamp_min(1e-12)[:, None])  # evaluate ψ inside Ω only
-    _, Jt = tgt.forward_with_jacobian(qc)
-    with torch.no_grad():
-        regular = regular & regular_points(Jt)
+    if mesh and getattr(tgt, "surface", None) is not None:
+        Jt = _mesh_target_jacobians(tgt, qc)
+    else:
+        _, Jt = tgt.forward_with_jacobian(qc)
+        with torch.no_grad():
+            regular = regular & regular_points(Jt)
     M = relative_metric(Jt @ JH, Js)
     D = symmetric_dirichlet(M, eps=cfg.eps) if cfg.energy == "iso" else conformal_energy(M)
     ok = inside & regular
@@ -168,16 +252,24 @@ def optimize_pair(src, tgt, P: np.ndarray, Q: np.ndarray, config: Optional[PairC
     Qt = torch.as_tensor(Q, dtype=torch.float32)
     t0 = time.perf_counter()
     budget = StepBudget(steps=cfg.steps, budget_s=cfg.budget_s, final_ratio=cfg.lr_final_ratio)
+    sample = _SourceSampler(src.surface)
+    seam = (cfg.seam_weight > 0 and src.surface.seam_twins.shape[0] > 0
+            and getattr(tgt, "surface", None) is not None)
     step, history, skipped = 0, [], 0
     while not budget.done(step):
         for g in opt.param_groups:
             g["lr"] = cfg.lr * budget.scale(step)
-        p = torch.as_tensor(_sample_source(src, cfg.batch_size, rng), dtype=torch.float32)
-        D, G, out, _, _, _ = _terms(H, src, tgt, p, cfg)
+        uv, faces = sample(cfg.batch_size, rng)
+        p = torch.as_tensor(uv, dtype=torch.float32)
+        D, G, out, _, _, _ = _terms(H, src, tgt, p, cfg, faces)
         pb = torch.as_tensor(_boundary_points(src.surface, cfg.boundary_samples, rng), dtype=torch.float32)
         B = ((H(pb).norm(dim=1) - 1.0) ** 2).mean()
         C = ((H(Pt) - Qt) ** 2).sum(1).sum() if P.shape[0] else torch.zeros(())
         loss = D.mean() + cfg.fold_weight * G.mean() + cfg.boundary_weight * (B + out.mean()) + cfg.keypoint_weight * C
+        if seam:
+            ua, ub = (torch.as_tensor(x, dtype=torch.float32) for x in _seam_points(src.surface, cfg.seam_samples, rng))
+            Sg = (_seam_gap(H, tgt, ua, ub) ** 2).mean()
+            loss = loss + cfg.seam_weight * Sg
         if not torch.isfinite(loss):
             raise NeuralAtlasError(f"map optimisation diverged at step {step}; try a lower learning rate")
         opt.zero_grad(set_to_none=True)
@@ -190,7 +282,7 @@ def optimize_pair(src, tgt, P: np.ndarray, Q: np.ndarray, config: Optional[PairC
         if step % 25 == 0 or step == 1:
             history.append({"step": step, "seconds": round(time.perf_counter() - t0, 3), "loss": float(loss.detach()),
                             "distortion": float(D.mean().detach()), "keypoints": float(C.detach()),
-                            "boundary": float(B.detach())})
+                            "boundary": float(B.detach()), **({"seam": float(Sg.detach())} if seam else {})})
         if callback is not None:
             callback(step, H)
     return H, {"iterations": step, "seconds": round(time.perf_counter() - t0, 3), "history": history,
@@ -226,7 +318,7 @@ def evaluate_pair(H, src, tgt, P: np.ndarray, Q_xyz: np.ndarray, *, samples: int
     an analytic target's own Jacobian). It is averaged over the samples that land
     inside Ω without a fold (folds are ``flipped_fraction``, the rest
     ``outside_fraction``). ``fitted`` holds the same figures through the fitted maps
-    φ and ψ, which the optimisation sees; there samples where a fitted map is nearly
+    φ and ψ (what ``jacobians="fitted"`` optimises); there samples where a fitted map is nearly
     singular are left out (``singular_fraction``): a fitted φ cannot follow the
     mesh map's z² behaviour at cut endpoints, and those samples reach 10³–10⁴.
     """
@@ -245,9 +337,7 @@ def evaluate_pair(H, src, tgt, P: np.ndarray, Q_xyz: np.ndarray, *, samples: int
     fitted["singular_fraction"] = float((~regular).double().mean())
     Js_mesh = torch.as_tensor(src.surface.surface_jacobians[s.faces])
     if getattr(tgt, "surface", None) is not None:
-        from ..geometry.sampling import locate_uv
-
-        ft, _ = locate_uv(tgt.surface.F, tgt.surface.UV, qc.double().numpy(), snap=True)
+        ft, _ = tgt.surface.locate_uv(qc.double().numpy(), snap=True)
         Jt_mesh = torch.as_tensor(tgt.surface.surface_jacobians[ft])
     else:
         Jt_mesh = Jt.double()
@@ -273,7 +363,12 @@ def evaluate_pair(H, src, tgt, P: np.ndarray, Q_xyz: np.ndarray, *, samples: int
     disk = X ** 2 + Y ** 2 <= (1 - 1.0 / g) ** 2
     pb = torch.as_tensor(_boundary_points(src.surface, 4096, rng), dtype=torch.float32)
     bnd_err = float((H(pb).norm(dim=1) - 1).abs().mean())
+    seam = None
+    if src.surface.seam_twins.shape[0] and getattr(tgt, "surface", None) is not None:
+        ua, ub = (torch.as_tensor(x, dtype=torch.float32) for x in _seam_points(src.surface, 4096, rng))
+        seam = float(_seam_gap(H, tgt, ua, ub).double().mean()) / diag_t
     out = {**delivered, "flipped_fraction": float((det < 0).double().mean()),
+           "seam_error_rel": seam,
            "keypoint_error_rel": kp_err(P, Q_xyz), "coverage": float(occ[disk].mean()),
            "outside_fraction": float((~inside).double().mean()), "boundary_error": bnd_err, "fitted": fitted}
     if heldout is not None:
