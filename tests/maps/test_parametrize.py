@@ -83,7 +83,7 @@ def test_pl_distortion_matches_the_mesh_metrics_of_the_mapped_uvs(flat_phi, ener
         for p in h.parameters():
             p.mul_(3.0)   # far from the identity, still flip-free on this mesh (checked below)
         UV2 = h(torch.as_tensor(s.UV)).numpy()
-    E, D = pl_distortion(s.UV, s.V, s.F, energy=energy, dtype=torch.float64)(h)
+    E, D, _ = pl_distortion(s.UV, s.V, s.F, energy=energy, dtype=torch.float64)(h)
     assert mesh_uv_metrics(s.V, s.F, UV2)["flipped_triangles"] == 0
     if energy == "iso":
         ref = symmetric_dirichlet(s.V, s.F, UV2)

@@ -329,11 +329,12 @@ def test_the_default_h_can_meet_scattered_keypoint_constraints():
 
 def test_the_mesh_objective_is_the_delivered_distortion(spheres):
     """With jacobians="mesh" the optimised D is the delivered map's: a slow per-sample reference."""
-    from neuralatlas.maps.surface_to_surface import _SourceSampler, _terms
+    from neuralatlas.geometry.sampling import AreaSampler
+    from neuralatlas.maps.surface_to_surface import _terms
 
     src = spheres["src"]
     s = src.surface
-    uv, faces = _SourceSampler(s)(500, np.random.default_rng(2))
+    uv, faces = AreaSampler(s.V, s.F, s.UV)(500, np.random.default_rng(2))
     cfg = PairConfig(jacobians="mesh", eps=0.0)
     D, *_ = _terms(_Half(), src, src, torch.as_tensor(uv, dtype=torch.float64), cfg, faces)
     faces_t, _ = locate_uv(s.F, s.UV, 0.5 * uv)
@@ -345,7 +346,7 @@ def test_the_mesh_objective_is_the_delivered_distortion(spheres):
     # the samples are uniform by surface area: face frequencies follow the triangle areas
     from neuralatlas.geometry import triangle_areas
 
-    _, many = _SourceSampler(s)(200_000, np.random.default_rng(3))
+    _, many = AreaSampler(s.V, s.F, s.UV)(200_000, np.random.default_rng(3))
     A = triangle_areas(s.V, s.F)
     big = np.argsort(A)[-20:]
     freq = np.bincount(many, minlength=len(A))[big] / 200_000

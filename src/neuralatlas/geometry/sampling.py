@@ -15,7 +15,7 @@ import numpy as np
 from .clean import triangle_areas
 from .distortion import uv_signed_areas
 
-__all__ = ["SurfaceSamples", "sample_domain", "sample_surface", "face_normals", "locate_uv", "UVLocator", "uv_of_points",
+__all__ = ["SurfaceSamples", "sample_domain", "sample_surface", "face_normals", "locate_uv", "UVLocator", "AreaSampler", "uv_of_points",
            "evaluate"]
 
 
@@ -69,6 +69,23 @@ def sample_domain(V: np.ndarray, F: np.ndarray, UV: np.ndarray, n: int, *, seed:
 def sample_surface(V: np.ndarray, F: np.ndarray, UV: np.ndarray, n: int, *, seed: int | None = None) -> SurfaceSamples:
     """``n`` samples uniform on the surface (by 3D area), with their domain points."""
     return _sample(V, F, UV, triangle_areas(V, F), n, seed)
+
+
+class AreaSampler:
+    """Domain points uniform on the surface by area, drawn often: the face CDF is built once.
+
+    ``sampler(n, rng) -> (uv (n, 2), faces (n,))``; :func:`sample_surface` without the 3D
+    points and normals, for optimisation loops.
+    """
+
+    def __init__(self, V: np.ndarray, F: np.ndarray, UV: np.ndarray):
+        self.UV, self.F = UV, F
+        self.cdf = np.cumsum(triangle_areas(V, F))
+        self.cdf /= self.cdf[-1]
+
+    def __call__(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        faces = np.minimum(np.searchsorted(self.cdf, rng.random(n)), len(self.cdf) - 1)
+        return np.einsum("nk,nkd->nd", _uniform_bary(n, rng), self.UV[self.F[faces]]), faces
 
 
 class UVLocator:

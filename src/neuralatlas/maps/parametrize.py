@@ -36,7 +36,7 @@ from .planar import PlanarMapConfig, ResidualPlanarMap
 from .schedule import StepBudget, finite_gradients
 from .surface_map import NeuralSurfaceMap
 
-__all__ = ["ParametrizeConfig", "parametrize", "regular_points", "pl_fold_barrier", "pl_distortion", "NeuralParameterization", "distortion_terms", "mesh_uv_metrics",
+__all__ = ["ParametrizeConfig", "parametrize", "regular_points", "pl_fold_barrier", "pl_map_jacobians", "pl_distortion", "NeuralParameterization", "distortion_terms", "mesh_uv_metrics",
            "slim_free_boundary"]
 
 logger = logging.getLogger(__name__)
@@ -118,50 +118,56 @@ def distortion_terms(h, phi, p: torch.Tensor, *, energy: str = "iso", eps: float
     return D, fold_barrier(Jh), hp
 
 
+def pl_map_jacobians(UV: np.ndarray, F: np.ndarray, *, dtype=torch.float32, device=None):
+    """A function ``h ↦ J (#F, 2, 2)``: the Jacobian of the PL map uv ↦ h(uv) on each triangle.
+
+    ``UV``: #V by 2, ``F``: #F by 3. J_t = [h(u₁) − h(u₀), h(u₂) − h(u₀)] [u₁ − u₀, u₂ − u₀]⁻¹
+    (one forward pass of h over the vertices).
+    """
+    U = torch.as_tensor(UV, dtype=dtype, device=device)
+    Ft = torch.as_tensor(np.asarray(F, dtype=np.int64), device=device)
+    Einv = torch.linalg.inv(torch.stack([U[Ft[:, 1]] - U[Ft[:, 0]], U[Ft[:, 2]] - U[Ft[:, 0]]], dim=2))
+
+    def jacobians(h) -> torch.Tensor:
+        Y = h(U)
+        return torch.stack([Y[Ft[:, 1]] - Y[Ft[:, 0]], Y[Ft[:, 2]] - Y[Ft[:, 0]]], dim=2) @ Einv
+
+    return jacobians
+
+
 def pl_fold_barrier(UV: np.ndarray, F: np.ndarray, *, dtype=torch.float32, device=None):
     """Eq. 6 on the triangles of a mesh: a function ``h ↦ Σ_f barrier(det J_f)``.
 
     ``UV``: #V by 2 bijective mesh parameterisation, ``F``: #F by 3. ``J_f`` is the
-    Jacobian of the piecewise-linear map uv ↦ h(uv) on triangle f (area ratio
-    det J_f, positive unless h flips f); the sum is 0 while no triangle flips.
+    Jacobian of the piecewise-linear map uv ↦ h(uv) on triangle f (:func:`pl_map_jacobians`;
+    area ratio det J_f, positive unless h flips f); the sum is 0 while no triangle flips.
     """
-    U = torch.as_tensor(UV, dtype=dtype, device=device)
-    Ft = torch.as_tensor(np.asarray(F, dtype=np.int64), device=device)
-    E = torch.stack([U[Ft[:, 1]] - U[Ft[:, 0]], U[Ft[:, 2]] - U[Ft[:, 0]]], dim=2)   # (F, 2, 2)
-    Einv = torch.linalg.inv(E)
-
-    def barrier(h) -> torch.Tensor:
-        Y = h(U)
-        J = torch.stack([Y[Ft[:, 1]] - Y[Ft[:, 0]], Y[Ft[:, 2]] - Y[Ft[:, 0]]], dim=2) @ Einv
-        return fold_barrier(J).sum()
-
-    return barrier
+    jacobians = pl_map_jacobians(UV, F, dtype=dtype, device=device)
+    return lambda h: fold_barrier(jacobians(h)).sum()
 
 
 def pl_distortion(UV: np.ndarray, V: np.ndarray, F: np.ndarray, *, energy: str = "iso", eps: float = 0.0,
                   dtype=torch.float32, device=None):
-    """D of the piecewise-linear map x ↦ h(uv(x)) of a mesh, area-weighted: a function ``h ↦ (E, D (#F,))``.
+    """D of the piecewise-linear map x ↦ h(uv(x)) of a mesh, area-weighted: a function ``h ↦ (E, D (#F,), J)``.
 
     ``UV``: #V by 2 bijective parameterisation, ``V``: #V by 3, ``F``: #F by 3. On face t,
-    J_h,t = [h(u₁) − h(u₀), h(u₂) − h(u₀)] [u₁ − u₀, u₂ − u₀]⁻¹ (2 × 2) and the map's metric is
-    ``relative_metric(J_h,t, J_t)`` with J_t the face's uv ↦ x Jacobian; E = Σ A_t D_t / Σ A_t.
+    J_h,t (2 × 2, :func:`pl_map_jacobians`, returned as J so a caller can reuse it) and the
+    map's metric ``relative_metric(J_h,t, J_t)`` with J_t the face's uv ↦ x Jacobian;
+    E = Σ A_t D_t / Σ A_t.
     """
     from ..geometry.distortion import pl_surface_jacobians
 
-    U = torch.as_tensor(UV, dtype=dtype, device=device)
-    Ft = torch.as_tensor(np.asarray(F, dtype=np.int64), device=device)
-    Einv = torch.linalg.inv(torch.stack([U[Ft[:, 1]] - U[Ft[:, 0]], U[Ft[:, 2]] - U[Ft[:, 0]]], dim=2))
+    jacobians = pl_map_jacobians(UV, F, dtype=dtype, device=device)
     Jx = torch.as_tensor(pl_surface_jacobians(V, F, UV), dtype=dtype, device=device)
     A = torch.as_tensor(triangle_areas(V, F), dtype=dtype, device=device)
     A = A / A.sum()
 
     def distortion(h):
-        Y = h(U)
-        J = torch.stack([Y[Ft[:, 1]] - Y[Ft[:, 0]], Y[Ft[:, 2]] - Y[Ft[:, 0]]], dim=2) @ Einv
+        J = jacobians(h)
         M = relative_metric(J, Jx)
         D = symmetric_dirichlet(M, eps=eps) if energy == "iso" else conformal_energy(M)
         D = D.clamp(max=1e6)
-        return (A * D).sum(), D
+        return (A * D).sum(), D, J
 
     return distortion
 
@@ -258,9 +264,10 @@ def parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = Non
     opt = torch.optim.Adam(h.parameters(), lr=cfg.lr)
     rng = np.random.default_rng(seed)
     bnd_uv = torch.as_tensor(surf.UV[surf.boundary], dtype=dt, device=dev)
-    mesh_fold = pl_fold_barrier(surf.UV, surf.F, dtype=dt, device=dev) if cfg.mesh_fold_weight > 0 else None
     faces = (pl_distortion(surf.UV, surf.V, surf.F, energy=cfg.energy, eps=cfg.eps, dtype=dt, device=dev)
              if cfg.discretisation == "faces" else None)
+    mesh_fold = (pl_fold_barrier(surf.UV, surf.F, dtype=dt, device=dev)
+                 if cfg.mesh_fold_weight > 0 and faces is None else None)
     t0 = time.perf_counter()
     history = []
     budget = StepBudget(steps=cfg.steps, budget_s=cfg.budget_s, final_ratio=cfg.lr_final_ratio)
@@ -268,8 +275,9 @@ def parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = Non
     while not budget.done(step):
         for g in opt.param_groups:
             g["lr"] = cfg.lr * budget.scale(step)
+        J_faces = None
         if faces is not None:
-            loss, _ = faces(h)
+            loss, _, J_faces = faces(h)
             Dm = loss
         else:
             s = surf.sample_surface(cfg.batch_size, seed=int(rng.integers(2**31)))
@@ -279,7 +287,9 @@ def parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = Non
             D, G, _ = distortion_terms(h, phi, p, energy=cfg.energy, eps=cfg.eps, Jphi=Jphi)
             Dm = D.mean()
             loss = Dm + cfg.fold_weight * G.mean()
-        if mesh_fold is not None:
+        if J_faces is not None and cfg.mesh_fold_weight > 0:   # the same PL Jacobians: no second pass of h
+            loss = loss + cfg.mesh_fold_weight * fold_barrier(J_faces).sum()
+        elif mesh_fold is not None:
             loss = loss + cfg.mesh_fold_weight * mesh_fold(h)
         if cfg.boundary != "free":
             t = torch.rand(256, 1, dtype=dt, device=dev)

@@ -39,6 +39,7 @@ import torch
 
 from ..diffgeo import fold_barrier, relative_metric, singular_values, symmetric_dirichlet, conformal_energy
 from ..errors import NeuralAtlasError
+from ..geometry.sampling import AreaSampler
 from .planar import PlanarMapConfig, ResidualPlanarMap
 from .presets import named_preset
 from .schedule import StepBudget, finite_gradients
@@ -144,23 +145,6 @@ def _sample_source(src, n: int, rng: np.random.Generator):
     return s.uv
 
 
-class _SourceSampler:
-    """Samples uniform by source surface area: domain points (n, 2) and their faces (n,)."""
-
-    def __init__(self, surface):
-        from ..geometry.clean import triangle_areas
-
-        self.UV, self.F = surface.UV, surface.F
-        self.cdf = np.cumsum(triangle_areas(surface.V, surface.F))
-        self.cdf /= self.cdf[-1]
-
-    def __call__(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        faces = np.minimum(np.searchsorted(self.cdf, rng.random(n)), len(self.cdf) - 1)
-        r1, r2 = np.sqrt(rng.random(n)), rng.random(n)
-        bary = np.stack([1 - r1, r1 * (1 - r2), r1 * r2], axis=1)
-        return np.einsum("nk,nkd->nd", bary, self.UV[self.F[faces]]), faces
-
-
 def _boundary_points(surface, n: int, rng: np.random.Generator) -> np.ndarray:
     B = surface.UV[surface.boundary]
     k = rng.integers(0, B.shape[0], n)
@@ -252,7 +236,7 @@ def optimize_pair(src, tgt, P: np.ndarray, Q: np.ndarray, config: Optional[PairC
     Qt = torch.as_tensor(Q, dtype=torch.float32)
     t0 = time.perf_counter()
     budget = StepBudget(steps=cfg.steps, budget_s=cfg.budget_s, final_ratio=cfg.lr_final_ratio)
-    sample = _SourceSampler(src.surface)
+    sample = AreaSampler(src.surface.V, src.surface.F, src.surface.UV)
     seam = (cfg.seam_weight > 0 and src.surface.seam_twins.shape[0] > 0
             and getattr(tgt, "surface", None) is not None)
     step, history, skipped = 0, [], 0
