@@ -5,7 +5,12 @@ import argparse
 import time
 from pathlib import Path
 
-__all__ = ["register", "cmd_atlas", "cmd_atlas_eval"]
+from .checks import MAX_RESOLUTION, MAX_STEPS
+from .common import (ExportFile, InputFile, OutputDir, OutputFile, OutputTransaction, Progress, add_device_option,
+                     add_export_options, add_seed_option, count, deprecated_alias, export_into, finite, positive,
+                     print_json, progress_enabled, resolve_device)
+
+__all__ = ["register", "cmd_atlas", "cmd_atlas_eval", "write_atlas_outputs"]
 
 
 def _outputs_dir(out: Path) -> Path:
@@ -13,25 +18,39 @@ def _outputs_dir(out: Path) -> Path:
     return out.with_name(stem + "_meshes")
 
 
-def write_atlas_outputs(atlas, directory: Path, *, texture_path: str | None = None, resolution: int = 128,
+def read_texture(texture_path: str | None):
+    """The ``--texture`` image as an RGB array (a checkerboard without one); one-line error when unreadable."""
+    from ..atlas.mesh import checkerboard
+
+    if not texture_path:
+        return checkerboard()
+    from PIL import Image
+
+    from ..errors import NeuralAtlasError
+
+    try:
+        import numpy as np
+
+        with Image.open(texture_path) as im:
+            tex = np.asarray(im.convert("RGB"))
+    except Exception as exc:  # PIL raises many kinds for a bad image
+        raise NeuralAtlasError(f"{texture_path}: cannot read the texture image ({exc.__class__.__name__})") from None
+    if min(tex.shape[:2]) < 2:
+        raise NeuralAtlasError(f"{texture_path}: the texture image is smaller than 2 × 2 pixels")
+    return tex
+
+
+def write_atlas_outputs(atlas, directory: Path, *, texture=None, resolution: int = 128,
                         threshold: float = 0.2, pictures: bool = True) -> dict:
-    """Per-shape textured OBJs of the thresholded domain and the density/shape PNGs in ``directory``."""
-    from ..atlas.mesh import atlas_meshes, checkerboard, render_density, render_shapes, write_textured_obj
+    """Per-shape textured OBJs of the thresholded domain and the density/shape PNGs in ``directory``.
 
+    ``texture``: an RGB array, or a path read with :func:`read_texture` (default: a checkerboard).
+    """
+    from ..atlas.mesh import atlas_meshes, render_density, render_shapes, write_textured_obj
+
+    directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    if texture_path:
-        from PIL import Image
-
-        from ..errors import NeuralAtlasError
-
-        try:
-            import numpy as np
-
-            tex = np.asarray(Image.open(texture_path).convert("RGB"))
-        except (OSError, ValueError) as exc:
-            raise NeuralAtlasError(f"{texture_path}: cannot read the texture image ({exc})") from None
-    else:
-        tex = checkerboard()
+    tex = texture if texture is not None and not isinstance(texture, (str, Path)) else read_texture(texture)
     meshes = atlas_meshes(atlas, resolution=resolution, threshold=threshold)
     doc = {"meshes": [write_textured_obj(directory / f"{m.name}.obj", m, tex)["obj"] for m in meshes]}
     if pictures:
@@ -40,12 +59,15 @@ def write_atlas_outputs(atlas, directory: Path, *, texture_path: str | None = No
     return doc
 
 
+def _atlas_rules(args) -> None:
+    args.device = resolve_device(args.device)
+
+
 def cmd_atlas(args: argparse.Namespace) -> int:
     from ..atlas.inputs import read_shape
     from ..atlas.train import atlas_config, fit_atlas
-    from ..errors import NeuralAtlasError
-    from .main import _print_json
 
+    tex = None if args.no_mesh else read_texture(args.texture)  # a bad image fails before training
     names = [Path(s).stem for s in args.shapes]
     if len(set(names)) != len(names):  # keep the names unique (they name the output meshes)
         names = [f"{k}_{n}" for k, n in enumerate(names)]
@@ -55,41 +77,47 @@ def cmd_atlas(args: argparse.Namespace) -> int:
         over["budget_s"] = args.budget
     if args.steps is not None:
         over["steps"] = args.steps
-    if args.points is not None:
-        over["points"] = args.points
-        over["components"] = args.points
+    if args.samples is not None:
+        over["points"] = args.samples
+        over["components"] = args.samples
+    if args.device != "cpu":
+        over["device"] = args.device
     cfg = atlas_config(args.preset, args.method, **over)
     if args.budget is None and args.steps is None and len(shapes) > 1:
         cfg.budget_s = cfg.budget_s * min(len(shapes), 3)
     t0 = time.perf_counter()
-    atlas = fit_atlas(shapes, cfg, seed=args.seed, command=args.command_line)
+    with Progress("atlas", enabled=progress_enabled(args), steps=cfg.steps, budget_s=cfg.budget_s) as bar:
+        atlas = fit_atlas(shapes, cfg, seed=args.seed, command=args.command_line, progress=bar.step)
     out = Path(args.output)
-    if not out.name.endswith(".npz"):
-        raise NeuralAtlasError(f"{out}: the atlas output must be a .npz file")
-    atlas.save(out)
     doc = {"output": str(out), "shapes": [s.name for s in shapes], "preset": cfg.name, "method": cfg.method,
            **atlas.train}
     if atlas.history:
         doc["final_losses"] = atlas.history[-1]
-    if not args.no_mesh:
-        doc.update(write_atlas_outputs(atlas, _outputs_dir(out), texture_path=args.texture,
-                                       resolution=args.mesh_resolution, threshold=args.threshold))
-    if args.report:
-        from ..atlas.report import add_surface_atlas_sections
-        from ..viz.report import Report
+    with OutputTransaction() as tx:
+        atlas.save(tx.path(out))
+        if not args.no_mesh:
+            files = write_atlas_outputs(atlas, tx.folder(_outputs_dir(out)), texture=tex,
+                                        resolution=args.mesh_resolution, threshold=args.threshold)
+            doc.update({k: ([str(tx.final(p)) for p in v] if isinstance(v, list) else str(tx.final(v)))
+                        for k, v in files.items()})
+        if args.export:
+            doc["exported"] = export_into(tx, atlas, args.export, checker=args.checker)
+        if args.report:
+            from ..atlas.report import add_surface_atlas_sections
+            from ..viz.report import Report
 
-        rep = Report(f"surface atlas: {', '.join(names)}", command=args.command_line,
-                     parameters={"preset": cfg.name, "method": cfg.method, "seed": args.seed,
-                                 "budget_s": cfg.budget_s, "steps": cfg.steps})
-        add_surface_atlas_sections(rep, atlas, mesh=not args.no_mesh)
-        doc["report"] = str(rep.write(args.report))
+            rep = Report(f"surface atlas: {', '.join(names)}", command=args.command_line,
+                         parameters={"preset": cfg.name, "method": cfg.method, "seed": args.seed,
+                                     "budget_s": cfg.budget_s, "steps": cfg.steps})
+            add_surface_atlas_sections(rep, atlas, mesh=not args.no_mesh)
+            doc["report"] = str(tx.final(rep.write(tx.folder(args.report))))
     doc["total_seconds"] = round(time.perf_counter() - t0, 3)
     if args.json:
-        _print_json(doc)
+        print_json(doc)
     else:
         print(f"atlas of {len(shapes)} shape(s) → {out} ({doc['steps']} steps, {doc['seconds']:.1f} s, "
               f"{cfg.name}/{cfg.method})")
-        for k in ("meshes", "density_png", "shapes_png", "report"):
+        for k in ("meshes", "density_png", "shapes_png", "exported", "report"):
             if k in doc:
                 print(f"  {k}: {doc[k]}")
     return 0
@@ -98,12 +126,11 @@ def cmd_atlas(args: argparse.Namespace) -> int:
 def cmd_atlas_eval(args: argparse.Namespace) -> int:
     from ..atlas.evaluate import evaluate_atlas
     from ..atlas.result import SurfaceAtlas
-    from .main import _print_json
 
     atlas = SurfaceAtlas.load(args.atlas)
-    doc = evaluate_atlas(atlas, points=args.points, keypoints=args.keypoints, seed=args.seed)
+    doc = evaluate_atlas(atlas, points=args.samples, keypoints=args.keypoints, seed=args.seed)
     if args.json:
-        _print_json(doc)
+        print_json(doc)
         return 0
     print(f"{args.atlas}: {atlas.n_shapes} shape(s), units ×1e-2 (paper SHREC, full method, in brackets)")
     for k in ("chamfer", "emd", "normal_chamfer", "normal_emd", "correspondence_l2"):
@@ -129,23 +156,35 @@ def register(sub, common) -> None:
     sa.add_argument("--preset", choices=list(PRESETS), default="fast")
     sa.add_argument("--method", choices=list(METHODS), default="full",
                     help="full method, an ablation row of Table 1, or a baseline (default full)")
-    sa.add_argument("--budget", type=float, help="seconds (default: 600 per shape up to 3 shapes for fast)")
-    sa.add_argument("--steps", type=int, help="exact number of steps (reproducible; overrides --budget)")
-    sa.add_argument("--points", type=int, help="points per step and mixture components (default: the preset's)")
-    sa.add_argument("--seed", type=int, default=0)
+    sa.add_argument("--budget", type=positive(), help="seconds (default: 600 per shape up to 3 shapes for fast)")
+    sa.add_argument("--steps", type=count(1, MAX_STEPS), help="exact number of steps, 1..1e7 (reproducible; "
+                                                             "overrides --budget)")
+    sa.add_argument("--samples", type=count(1, 10_000_000),
+                    help="points per step and mixture components (default: the preset's)")
+    deprecated_alias(sa, "--points", "--samples", "samples", type=count(1, 10_000_000))
+    add_seed_option(sa)
+    add_device_option(sa)
     sa.add_argument("--texture", help="image drawn on the shared domain (default: a checkerboard)")
     sa.add_argument("--no-mesh", action="store_true", help="skip the OBJ/PNG outputs")
-    sa.add_argument("--mesh-resolution", type=int, default=128, help="grid size for meshing the domain (default 128)")
-    sa.add_argument("--threshold", type=float, default=0.2,
+    sa.add_argument("--mesh-resolution", type=count(2, MAX_RESOLUTION), default=128,
+                    help="grid size for meshing the domain, 2..8192 (default 128)")
+    sa.add_argument("--threshold", type=finite(0.0, 1e6), default=0.2,
                     help="domain = density ≥ THRESHOLD × mean density of P's samples (default 0.2)")
     sa.add_argument("--report", metavar="DIR", help="also write DIR/report.html (pictures, losses, 3D views)")
     sa.add_argument("--json", action="store_true")
-    sa.set_defaults(func=cmd_atlas)
+    add_export_options(sa)
+    sa.set_defaults(func=cmd_atlas, checks=[
+        InputFile("shapes", "SHAPE"), InputFile("texture"), OutputFile(suffixes=(".npz",)),
+        lambda a: setattr(a, "mesh_dir", None if a.no_mesh else str(_outputs_dir(Path(a.output)))),
+        OutputDir("mesh_dir", "-o/--output (its _meshes folder)"), ExportFile(), OutputDir("report", "--report"),
+        _atlas_rules])
 
     se = sub.add_parser("atlas-eval", parents=[common], help="the paper's metrics of a learned atlas (×1e-2)")
     se.add_argument("atlas", help="atlas .npz from neuralatlas atlas")
     se.add_argument("--keypoints", nargs="+", metavar="FILE", help="one keypoint file per shape, in order (.vts)")
-    se.add_argument("--points", type=int, default=2000, help="points per shape (default 2000, the paper's)")
-    se.add_argument("--seed", type=int, default=0)
+    se.add_argument("--samples", type=count(1, 10_000_000), default=2000,
+                    help="points per shape (default 2000, the paper's)")
+    deprecated_alias(se, "--points", "--samples", "samples", type=count(1, 10_000_000))
+    add_seed_option(se)
     se.add_argument("--json", action="store_true")
-    se.set_defaults(func=cmd_atlas_eval)
+    se.set_defaults(func=cmd_atlas_eval, checks=[InputFile("atlas", "ATLAS"), InputFile("keypoints")])

@@ -2,11 +2,16 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
-__all__ = ["register", "cmd_collection", "transfer_from_collection", "is_collection"]
+from .checks import MAX_STEPS, UsageError
+from .common import (ExportFile, InputFile, OutputDir, OutputTransaction, Progress, add_device_option,
+                     add_export_options, add_seed_option, count, export_into, map_for, positive, progress_enabled,
+                     report, resolve_device, warn)
+
+__all__ = ["register", "cmd_collection", "is_collection", "shape_index"]
+
 
 
 def is_collection(path: str) -> bool:
@@ -17,7 +22,8 @@ def is_collection(path: str) -> bool:
     return (p.is_dir() and (p / FILE_NAME).is_file()) or p.name == FILE_NAME
 
 
-def _shape_index(col, value: str, option: str) -> int:
+def shape_index(col, value: str, option: str) -> int:
+    """The shape ``value`` (an index or a name) of a collection; ``option`` names it in the error."""
     from ..errors import NeuralAtlasError
 
     names = col.names()
@@ -33,46 +39,33 @@ def _shape_index(col, value: str, option: str) -> int:
     return i
 
 
-def transfer_from_collection(args: argparse.Namespace) -> int:
-    """``transfer DIR --from I --to J --points FILE``: prints what the pairwise ``transfer`` prints."""
-    from ..errors import NeuralAtlasError
-    from ..maps.collection import SurfaceCollection
-    from .main import _transfer_with_pair
-
-    col = SurfaceCollection.load(args.map)
-    src, dst = getattr(args, "from_shape", None), getattr(args, "to_shape", None)
-    if src is None or dst is None:
-        raise NeuralAtlasError(f"{args.map} is a collection of {col.n_shapes} shapes: give --from I and --to J "
-                               f"(0..{col.n_shapes - 1})")
-    src, dst = _shape_index(col, str(src), "--from"), _shape_index(col, str(dst), "--to")
-    return _transfer_with_pair(col.pair(src, dst), args, {"from": src, "to": dst})
-
-
 def _summary(m: dict) -> dict:
     keys = ("d_iso_median", "d_iso_mean", "flipped_fraction", "keypoint_error_rel", "heldout_keypoint_error_rel",
             "coverage", "cycle_error_rel_max", "cycle_error_rel_p99", "cycle_error_rel_mean", "seconds")
     return {k: m.get(k) for k in keys if m.get(k) is not None}
 
 
+def _collection_rules(args) -> None:
+    k = len(args.shapes)
+    if k < 2:
+        raise UsageError("give at least two meshes or fitted maps")
+    for opt, files in (("--keypoints", args.keypoints), ("--cut-through", args.cut_through),
+                       ("--heldout", args.heldout)):
+        if files and len(files) != k:
+            raise UsageError(f"{len(files)} {opt} files for {k} shapes: give one per shape, in order")
+    if Path(args.output).suffix == ".npz":
+        raise UsageError(f"{args.output}: the collection output is a folder (DIR/collection.npz, DIR/collection.png)")
+    args.device = resolve_device(args.device)
+
+
 def cmd_collection(args: argparse.Namespace) -> int:
     from ..errors import NeuralAtlasError
     from ..io.keypoints import read_keypoints
     from ..maps.collection import PICTURE_NAME, collection_preset, map_collection, render_collection
-    from .main import _map_for, _report
 
     k = len(args.shapes)
-    if k < 2:
-        raise NeuralAtlasError("give at least two meshes or fitted maps")
-    if len(args.keypoints) != k:
-        raise NeuralAtlasError(f"{len(args.keypoints)} --keypoints files for {k} shapes: give one per shape, in order")
     cuts = args.cut_through or args.keypoints
-    if len(cuts) != k:
-        raise NeuralAtlasError(f"{len(cuts)} --cut-through files for {k} shapes: give one per shape, in order")
-    if args.heldout and len(args.heldout) != k:
-        raise NeuralAtlasError(f"{len(args.heldout)} --heldout files for {k} shapes: give one per shape, in order")
     out = Path(args.output)
-    if out.suffix == ".npz":
-        raise NeuralAtlasError(f"{out}: the collection output is a folder (DIR/collection.npz, DIR/collection.png)")
     kps = [read_keypoints(p) for p in args.keypoints]
     counts = [len(x) for x in kps]
     if len(set(counts)) != 1:
@@ -90,20 +83,23 @@ def cmd_collection(args: argparse.Namespace) -> int:
         from ..maps.surface_to_surface import pair_preset
 
         net = dict(pair_preset(args.preset).network)   # the preset's h (its Softplus β), resized
-        net.update({k: v for k, v in (("hidden", args.h_hidden), ("layers", args.h_layers)) if v is not None})
+        net.update({key: v for key, v in (("hidden", args.h_hidden), ("layers", args.h_layers)) if v is not None})
         over["network"] = net
     cfg = collection_preset(args.preset, **over)
     t0 = time.perf_counter()
-    maps = [_map_for(p, c, args.fit_budget, args.seed, args.command_line) for p, c in zip(args.shapes, cuts)]
+    notes: list[str] = []
+    maps = [map_for(p, c, args.fit_budget, args.seed, args.command_line, device=args.device, notes=notes)
+            for p, c in zip(args.shapes, cuts)]
     names = [Path(p).name.split(".")[0] for p in args.shapes]
     if len(set(names)) != len(names):
         names = [f"{i}_{n}" for i, n in enumerate(names)]
-    col = map_collection(maps, kps, cfg, seed=args.seed, heldout=held, baseline=args.baseline,
-                         baseline_budget_s=args.baseline_budget, names=names, samples=args.samples)
+    with Progress("collection", enabled=progress_enabled(args), steps=args.steps, budget_s=args.budget) as bar:
+        col = map_collection(maps, kps, cfg, seed=args.seed, heldout=held, baseline=args.baseline,
+                             baseline_budget_s=args.baseline_budget, names=names, samples=args.samples,
+                             callback=bar.step)
     col.meta["command"] = args.command_line
-    path = col.save(out)
     m = col.meta["metrics"]
-    doc = {"output": str(out), "file": str(path), "shapes": names, **_summary(m),
+    doc = {"output": str(out), "file": str(out / "collection.npz"), "shapes": names, **_summary(m),
            "iterations": m["iterations"], "pairs_per_step": m["pairs_per_step"],
            "seconds_per_step": m["seconds_per_step"],
            "pairs": {key: {x: r.get(x) for x in ("d_iso_median", "flipped_fraction", "keypoint_error_rel",
@@ -112,17 +108,22 @@ def cmd_collection(args: argparse.Namespace) -> int:
            "baselines": {name: {**_summary(b), "pairs": {key: {x: r.get(x) for x in (
                "d_iso_median", "flipped_fraction", "keypoint_error_rel", "heldout_keypoint_error_rel") if x in r}
                for key, r in b["pairs"].items()}} for name, b in (m.get("baselines") or {}).items()},
-           "warnings": col.meta["warnings"]}
+           "warnings": col.meta["warnings"], "cleaning": notes}
     for w in col.meta["warnings"]:
-        print(f"warning: {w}", file=sys.stderr)
-    if not args.no_preview:
-        doc["preview"] = str(render_collection(col, out / PICTURE_NAME))
-    if args.report:
-        from .report import write_report_for
+        warn(w)
+    with OutputTransaction() as tx:
+        stage = tx.folder(out)
+        doc["file"] = str(tx.final(col.save(stage)))
+        if not args.no_preview:
+            doc["preview"] = str(tx.final(render_collection(col, stage / PICTURE_NAME)))
+        if args.export:
+            doc["exported"] = export_into(tx, col, args.export, checker=args.checker)
+        if args.report:
+            from .report import write_report_for
 
-        doc["report"] = str(write_report_for(col, args.report, args=args))
+            doc["report"] = str(tx.final(write_report_for(col, tx.folder(args.report), args=args)))
     doc["total_seconds"] = round(time.perf_counter() - t0, 3)
-    _report(args, doc, _text)
+    report(args, doc, _text)
     return 0
 
 
@@ -166,21 +167,26 @@ def register(sub, common: argparse.ArgumentParser) -> argparse.ArgumentParser:
     sc.add_argument("--jacobians", choices=["mesh", "fitted"],
                     help="J_φi in the distortion: the meshes' exact per-face Jacobians or the fitted maps' "
                          "(default: the preset's)")
-    sc.add_argument("--budget", type=float, default=240.0, help="seconds for the g_i (default 240)")
-    sc.add_argument("--steps", type=int, help="exact number of steps (reproducible; overrides --budget)")
-    sc.add_argument("--shapes-per-step", type=int, help="shapes drawn per step, all their pairs used (default 4)")
-    sc.add_argument("--h-hidden", type=int, help="width of each h_i (default 128, the paper's)")
-    sc.add_argument("--h-layers", type=int, help="hidden layers of each h_i (default 4, the paper's)")
-    sc.add_argument("--samples", type=int, default=50_000, help="surface samples per pair for the figures")
-    sc.add_argument("--fit-budget", type=float, default=20.0, help="seconds per surface fit when given meshes")
+    sc.add_argument("--budget", type=positive(), default=240.0, help="seconds for the g_i (default 240)")
+    sc.add_argument("--steps", type=count(1, MAX_STEPS), help="exact number of steps, 1..1e7 (overrides --budget)")
+    sc.add_argument("--shapes-per-step", type=count(2, 10_000),
+                    help="shapes drawn per step, all their pairs used (default 4)")
+    sc.add_argument("--h-hidden", type=count(1, 65_536), help="width of each h_i (default 128, the paper's)")
+    sc.add_argument("--h-layers", type=count(1, 1_000), help="hidden layers of each h_i (default 4, the paper's)")
+    sc.add_argument("--samples", type=count(1), default=50_000, help="surface samples per pair for the figures")
+    sc.add_argument("--fit-budget", type=positive(), default=20.0, help="seconds per surface fit when given meshes")
     sc.add_argument("--baseline", choices=["pairwise", "proxy", "none"], default="pairwise",
                     help="independent pairwise maps composed around the cycles (default), proxy rotations only, "
                          "or none (the proxy is measured with pairwise too)")
-    sc.add_argument("--baseline-budget", type=float,
+    sc.add_argument("--baseline-budget", type=positive(),
                     help="seconds per pairwise baseline map (default: --budget split over the k(k-1) pairs)")
-    sc.add_argument("--seed", type=int, default=0)
+    add_seed_option(sc)
+    add_device_option(sc)
     sc.add_argument("--no-preview", action="store_true", help="skip collection.png")
     sc.add_argument("--json", action="store_true")
-    sc.set_defaults(func=cmd_collection)
+    add_export_options(sc)
     add_report_option(sc)
+    sc.set_defaults(func=cmd_collection, checks=[
+        InputFile("shapes", "MESH_OR_MAP"), InputFile("keypoints"), InputFile("cut_through"), InputFile("heldout"),
+        OutputDir("output", "-o/--output"), ExportFile(), OutputDir("report", "--report"), _collection_rules])
     return sc

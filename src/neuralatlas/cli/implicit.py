@@ -6,6 +6,11 @@ import os
 import time
 from pathlib import Path
 
+from .checks import MAX_RESOLUTION, MAX_STEPS, MAX_THREADS
+from .common import (InputFile, OutputDir, OutputFile, OutputTransaction, Progress, add_device_option,
+                     add_seed_option, call_with_device, count, deprecated_alias, finite, positive, preview_path,
+                     print_json, progress_enabled, resolve_device)
+
 __all__ = ["register", "cmd_implicit", "cmd_render", "cmd_prune"]
 
 
@@ -30,10 +35,8 @@ def _read_image(path: str, what: str):
 
 
 def _out(doc: dict, args, text: str) -> None:
-    from .main import _print_json
-
     if args.json:
-        _print_json(doc)
+        print_json(doc)
     else:
         print(text)
 
@@ -53,14 +56,14 @@ def _round(d):
     return d
 
 
-def _write_report(surf, args):
+def _write_report(surf, args, directory=None):
     from ..implicit.report import add_implicit_surface_sections
     from ..viz.report import Report
 
     rep = Report(f"neuralatlas {args.command}: {Path(args.output).name}", command=args.command_line,
-                 parameters={k: v for k, v in vars(args).items() if k not in ("func", "command_line")})
+                 parameters={k: v for k, v in vars(args).items() if k not in ("func", "command_line", "checks")})
     add_implicit_surface_sections(rep, surf)
-    return rep.write(args.report)
+    return rep.write(directory or args.report)
 
 
 def cmd_implicit(args: argparse.Namespace) -> int:
@@ -73,40 +76,42 @@ def cmd_implicit(args: argparse.Namespace) -> int:
         overrides["steps"] = args.steps
     if args.no_baselines:
         overrides["baselines"] = False
-    if args.points is not None:
-        overrides["sdf_points"] = overrides["uv_points"] = args.points
+    if args.samples is not None:
+        overrides["sdf_points"] = overrides["uv_points"] = args.samples
     cfg = preset(args.preset, **overrides)
     t0 = time.perf_counter()
-    surf = fit_implicit(args.mesh, cfg, texture=args.texture, atlas=args.atlas, seed=args.seed,
-                        threads=args.threads, command=args.command_line,
-                        progress=None if args.json else (lambda s: print(f"  {s}", flush=True)))
+    with Progress("implicit", enabled=progress_enabled(args), budget_s=cfg.budget_s if args.steps is None else None
+                  ) as bar:
+        surf = call_with_device(fit_implicit, args.device, args.mesh, cfg, texture=args.texture, atlas=args.atlas,
+                                seed=args.seed, threads=args.threads, command=args.command_line,
+                                progress=bar.message if bar.enabled else None)
     seconds = time.perf_counter() - t0
     surf.meta["seconds"]["total"] = round(seconds, 3)
     out = Path(args.output)
-    surf.save(out)
-    m = surf.metrics
-    doc = {"output": str(out), "preset": cfg.name,
-           **{k: m[k] for k in ("sdf_surface_error_rel", "sdf_surface_error_max_rel", "chamfer_rel", "chart_accuracy",
-                                "uv_mae", "uv_mae_true_chart", "color_mae", "charts", "bytes", "sdf_bytes",
-                                "input_bytes", "texture_bytes", "compression_ratio")},
-           "file_bytes": out.stat().st_size, "seconds": round(seconds, 3),
-           "seconds_sdf": surf.meta["training"]["sdf"]["seconds"],
-           "atlas": surf.meta["provenance"]["atlas"], "texture_is_default": surf.meta["texture_is_default"],
-           "baselines": m["baselines"], "load_average": _loadavg()}
-    if not args.no_preview:
-        from PIL import Image
+    with OutputTransaction() as tx:
+        tmp = tx.path(out)
+        surf.save(tmp)
+        m = surf.metrics
+        doc = {"output": str(out), "preset": cfg.name,
+               **{k: m[k] for k in ("sdf_surface_error_rel", "sdf_surface_error_max_rel", "chamfer_rel", "chart_accuracy",
+                                    "uv_mae", "uv_mae_true_chart", "color_mae", "charts", "bytes", "sdf_bytes",
+                                    "input_bytes", "texture_bytes", "compression_ratio")},
+               "file_bytes": tmp.stat().st_size, "seconds": round(seconds, 3),
+               "seconds_sdf": surf.meta["training"]["sdf"]["seconds"],
+               "atlas": surf.meta["provenance"]["atlas"], "texture_is_default": surf.meta["texture_is_default"],
+               "baselines": m["baselines"], "load_average": _loadavg()}
+        if not args.no_preview:
+            from PIL import Image
 
-        from ..io.npzfile import atomic_path
-
-        png = out.with_name(out.name[:-4] + ".png") if out.name.endswith(".npz") else out.with_suffix(".png")
-        r = render(surf, size=(256, 256), view=tuple(args.view), threads=args.threads)
-        with atomic_path(png) as tmp:
-            Image.fromarray(r.image).save(tmp, format="PNG")
-        doc["preview"] = str(png)
-    if args.export_obj:
-        doc["mesh"] = str(surf.export_obj(args.export_obj))
-    if args.report:
-        doc["report"] = str(_write_report(surf, args))
+            png = preview_path(out)
+            r = render(surf, size=(256, 256), view=tuple(args.view), threads=args.threads)
+            Image.fromarray(r.image).save(tx.path(png), format="PNG")
+            doc["preview"] = str(png)
+        if args.export_obj:
+            target = Path(args.export_obj)
+            doc["mesh"] = str(tx.final(surf.export_obj(tx.folder(target.parent) / target.name)))
+        if args.report:
+            doc["report"] = str(tx.final(_write_report(surf, args, tx.folder(args.report))))
     doc = _round(doc)
     b = doc["baselines"]
     text = "\n".join([
@@ -128,16 +133,15 @@ def cmd_render(args: argparse.Namespace) -> int:
     from PIL import Image
 
     from ..implicit import ImplicitSurface, render
-    from ..io.npzfile import atomic_path
 
     surf = ImplicitSurface.load(args.result)
     tex = _read_image(args.texture, "texture") if args.texture else None
     nmap = _read_image(args.normal_map, "normal map") if args.normal_map else None
-    r = render(surf, view=tuple(args.view), size=tuple(args.size), texture=tex, normal_map=nmap, mode=args.mode,
-               threads=args.threads)
+    r = call_with_device(render, args.device, surf, view=tuple(args.view), size=tuple(args.size), texture=tex,
+                         normal_map=nmap, mode=args.mode, threads=args.threads)
     out = Path(args.output)
-    with atomic_path(out, suffix=".png") as tmp:
-        Image.fromarray(r.image).save(tmp, format="PNG")
+    with OutputTransaction() as tx:
+        Image.fromarray(r.image).save(tx.path(out), format="PNG")
     doc = {"output": str(out), "seconds": round(r.seconds, 3), "size": list(args.size), "view": list(args.view),
            "mode": args.mode, "hit_fraction": round(float(r.hit.mean()), 4), "steps": r.steps,
            "normal_mapping": nmap is not None, "texture_edited": tex is not None, "load_average": _loadavg()}
@@ -151,13 +155,19 @@ def cmd_prune(args: argparse.Namespace) -> int:
     surf = ImplicitSurface.load(args.result)
     cfg = PruneConfig(amount=args.amount, rounds=args.rounds, retrain_s=args.retrain_budget, steps=args.steps)
     t0 = time.perf_counter()
-    pruned, rows = prune_implicit(surf, cfg, mesh=args.mesh, seed=args.seed, threads=args.threads,
-                                  progress=None if args.json else (lambda s: print(f"  {s}", flush=True)))
+    with Progress("prune", enabled=progress_enabled(args)) as bar:
+        pruned, rows = call_with_device(prune_implicit, args.device, surf, cfg, mesh=args.mesh, seed=args.seed,
+                                        threads=args.threads, progress=bar.message if bar.enabled else None)
     out = Path(args.output)
-    pruned.save(out)
-    report = _write_report(pruned, args) if args.report else None
+    report = None
+    with OutputTransaction() as tx:
+        tmp = tx.path(out)
+        pruned.save(tmp)
+        file_bytes = tmp.stat().st_size
+        if args.report:
+            report = tx.final(_write_report(pruned, args, tx.folder(args.report)))
     doc = _round({"output": str(out), "amount": args.amount, "sparsity": pruned.sparsity(),
-                  "bytes": pruned.bytes(), "bytes_sparse": pruned.bytes(sparse=True), "file_bytes": out.stat().st_size,
+                  "bytes": pruned.bytes(), "bytes_sparse": pruned.bytes(sparse=True), "file_bytes": file_bytes,
                   "rounds": rows, "seconds": round(time.perf_counter() - t0, 3), "load_average": _loadavg()})
     if report is not None:
         doc["report"] = str(report)
@@ -165,6 +175,20 @@ def cmd_prune(args: argparse.Namespace) -> int:
                     f"{doc['bytes_sparse']} bytes sparse; chart accuracy {rows[-1]['chart_accuracy']:.3f}, "
                     f"uv MAE {rows[-1]['uv_mae']:.4f} (before: {rows[0]['chart_accuracy']:.3f}, {rows[0]['uv_mae']:.4f})")
     return 0
+
+
+def _device_rule(args) -> None:
+    args.device = resolve_device(args.device)
+
+
+def _threads(p) -> None:
+    p.add_argument("--threads", type=count(0, MAX_THREADS), default=1,
+                   help="torch threads (default 1: fastest on a busy CPU; 0 = torch's default)")
+
+
+def _view(p) -> None:
+    p.add_argument("--view", type=finite(-3600.0, 3600.0), nargs=2, default=[30.0, 15.0], metavar=("AZ", "EL"),
+                   help="camera azimuth and elevation in degrees")
 
 
 def register(sub, common) -> None:
@@ -176,45 +200,61 @@ def register(sub, common) -> None:
     si.add_argument("--texture", help="texture image overriding the mesh's own (the mesh must have UVs)")
     si.add_argument("-o", "--output", required=True, help="output .npz (a 256² preview PNG is written next to it)")
     si.add_argument("--preset", choices=["fast", "paper"], default="fast")
-    si.add_argument("--budget", type=float, help="seconds for sampling and all fits (fast: 90, paper: 1800)")
-    si.add_argument("--steps", type=int, help="exact steps per network (reproducible; overrides --budget)")
-    si.add_argument("--points", type=int, help="training samples per network (fast: 150000, paper: 10^6)")
+    si.add_argument("--budget", type=positive(), help="seconds for sampling and all fits (fast: 90, paper: 1800)")
+    si.add_argument("--steps", type=count(1, MAX_STEPS), help="exact steps per network, 1..1e7 (reproducible; "
+                                                             "overrides --budget)")
+    si.add_argument("--samples", type=count(1, 100_000_000),
+                    help="training samples per network (fast: 150000, paper: 10^6)")
+    deprecated_alias(si, "--points", "--samples", "samples", type=count(1, 100_000_000))
     si.add_argument("--atlas", choices=["auto", "file", "xatlas", "disk"], default="auto",
                     help="UV atlas: the file's, else xatlas, else the prepared disk map (auto); or force one")
     si.add_argument("--no-baselines", action="store_true", help="skip OverfitColor and the single UV net")
-    si.add_argument("--seed", type=int, default=0)
-    si.add_argument("--threads", type=int, default=1, help="torch threads (default 1; 0 = torch's default)")
-    si.add_argument("--view", type=float, nargs=2, default=[30.0, 15.0], metavar=("AZ", "EL"),
-                    help="preview camera azimuth and elevation in degrees")
-    si.add_argument("--export-obj", help="also write the marching-cubes mesh with predicted UVs (OBJ+MTL+PNG)")
+    add_seed_option(si)
+    add_device_option(si)
+    _threads(si)
+    _view(si)
+    si.add_argument("--export-obj", metavar="FILE",
+                    help="also write the marching-cubes mesh with predicted UVs (OBJ+MTL+PNG)")
     si.add_argument("--report", metavar="DIR", help="also write DIR/report.html (renders, baselines, sizes)")
     si.add_argument("--no-preview", action="store_true")
     si.add_argument("--json", action="store_true")
-    si.set_defaults(func=cmd_implicit)
+    si.set_defaults(func=cmd_implicit, checks=[
+        InputFile("mesh", "MESH"), InputFile("texture"),
+        OutputFile(suffixes=(".npz",), also=lambda a, p: [] if a.no_preview else [preview_path(p)]),
+        OutputFile("export_obj", "--export-obj", suffixes=(".obj",),
+                   also=lambda a, p: [p.with_suffix(".mtl"), p.with_suffix(".png")]),
+        OutputDir("report", "--report"), _device_rule])
 
     sr = sub.add_parser("render", parents=[common], help="sphere-trace an implicit surface (diffuse/normal mapping)")
     sr.add_argument("result", metavar="OUT", help="an implicit surface .npz")
     sr.add_argument("-o", "--output", required=True, help="output PNG")
     sr.add_argument("--texture", help="texture image replacing the stored one (texture editing)")
     sr.add_argument("--normal-map", help="tangent-space normal map in the same atlas")
-    sr.add_argument("--view", type=float, nargs=2, default=[30.0, 15.0], metavar=("AZ", "EL"))
-    sr.add_argument("--size", type=int, nargs=2, default=[512, 512], metavar=("W", "H"))
+    _view(sr)
+    sr.add_argument("--size", type=count(1, MAX_RESOLUTION), nargs=2, default=[512, 512], metavar=("W", "H"),
+                    help="image size in pixels, 1..8192 each (default 512 512)")
     sr.add_argument("--mode", choices=["ours", "overfit_color", "single_uv", "normals", "shape"], default="ours")
-    sr.add_argument("--threads", type=int, default=1,
-                    help="torch threads (default 1: fastest on a busy CPU; 0 = torch's default)")
+    _threads(sr)
+    add_device_option(sr)
     sr.add_argument("--json", action="store_true")
-    sr.set_defaults(func=cmd_render)
+    sr.set_defaults(func=cmd_render, checks=[
+        InputFile("result", "OUT"), InputFile("texture"), InputFile("normal_map"),
+        OutputFile(suffixes=(".png",)), _device_rule])
 
     sp = sub.add_parser("prune", parents=[common], help="magnitude pruning with retraining of an implicit surface")
     sp.add_argument("result", metavar="OUT", help="an implicit surface .npz")
-    sp.add_argument("--amount", type=float, required=True, help="final fraction of zero weights, in [0, 1)")
+    sp.add_argument("--amount", type=finite(0.0, 1.0, hi_open=True), required=True,
+                    help="final fraction of zero weights, in [0, 1)")
     sp.add_argument("-o", "--output", required=True)
-    sp.add_argument("--rounds", type=int, default=3)
-    sp.add_argument("--retrain-budget", type=float, default=20.0, help="seconds of retraining per round")
-    sp.add_argument("--steps", type=int, help="exact retraining steps per network and round")
+    sp.add_argument("--rounds", type=count(1, 1000), default=3)
+    sp.add_argument("--retrain-budget", type=positive(), default=20.0, help="seconds of retraining per round")
+    sp.add_argument("--steps", type=count(1, MAX_STEPS), help="exact retraining steps per network and round")
     sp.add_argument("--mesh", help="the input mesh (default: the path recorded in OUT)")
-    sp.add_argument("--seed", type=int, default=0)
-    sp.add_argument("--threads", type=int, default=1)
+    add_seed_option(sp)
+    add_device_option(sp)
+    _threads(sp)
     sp.add_argument("--report", metavar="DIR", help="also write DIR/report.html with the per-round table")
     sp.add_argument("--json", action="store_true")
-    sp.set_defaults(func=cmd_prune)
+    sp.set_defaults(func=cmd_prune, checks=[
+        InputFile("result", "OUT"), InputFile("mesh"), OutputFile(suffixes=(".npz",)),
+        OutputDir("report", "--report"), _device_rule])

@@ -20,7 +20,8 @@ from typing import Any, Iterable, Optional
 __all__ = ["add_report_option", "write_report_for", "args_parameters", "register", "cmd_report"]
 
 #: argparse attributes that are not parameters of the computation.
-_NOT_PARAMETERS = {"func", "command_line", "json", "verbose", "debug", "report", "command", "no_preview"}
+_NOT_PARAMETERS = {"func", "command_line", "json", "verbose", "debug", "report", "command", "no_preview", "checks",
+                   "quiet"}
 
 
 def add_report_option(parser: argparse.ArgumentParser) -> None:
@@ -88,7 +89,8 @@ def _surface_key(obj) -> Optional[str]:
 
 def cmd_report(args: argparse.Namespace) -> int:
     """Build one page from saved results; a parameterisation finds its map among the other files."""
-    from .main import _report as _print_doc
+    from .common import OutputTransaction
+    from .common import report as _print_doc
 
     t0 = time.perf_counter()
     loaded = _load_results(args.results)
@@ -107,8 +109,11 @@ def cmd_report(args: argparse.Namespace) -> int:
             if phi is not None:
                 kw["phi"] = phi
         add_result_sections(rep, obj, **kw)
-    out = rep.write(args.output)
-    doc = {"output": str(out), "results": [p for p, _, _ in loaded], "bytes": out.stat().st_size,
+    with OutputTransaction() as tx:
+        tmp = rep.write(tx.folder(args.output))
+        size = Path(tmp).stat().st_size
+        out = tx.final(tmp)
+    doc = {"output": str(out), "results": [p for p, _, _ in loaded], "bytes": size,
            "seconds": round(time.perf_counter() - t0, 2)}
     _print_doc(args, doc, lambda d: f"wrote {d['output']} ({d['bytes'] / 1e6:.1f} MB, {len(d['results'])} "
                                     f"result(s), {d['seconds']:.1f} s)")
@@ -125,5 +130,17 @@ def register(sub, common: argparse.ArgumentParser) -> argparse.ArgumentParser:
     sr.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for report.html")
     sr.add_argument("--title", help="page title")
     sr.add_argument("--json", action="store_true")
-    sr.set_defaults(func=cmd_report)
+    from .common import InputPath, OutputDir
+
+    sr.set_defaults(func=cmd_report, checks=[InputPath("results", "RESULT"), OutputDir("output", "-o/--output"),
+                                             _folders_are_collections])
     return sr
+
+
+def _folders_are_collections(args) -> None:
+    from .checks import CheckError
+
+    for p in args.results:
+        if Path(p).is_dir() and not (Path(p) / "collection.npz").is_file():
+            raise CheckError(f"{p}: is a folder without a collection.npz, expected a result file or a collection "
+                             "folder")

@@ -1,0 +1,323 @@
+"""Shared helpers of the ``neuralatlas`` sub-commands.
+
+One place for what every command does the same way: JSON output and result
+printing, one-line errors, the one vocabulary of options (``--seed``,
+``--device``, ``--quiet``, deprecated spellings), device resolution, progress
+bars, loading results, cleaning notes and warnings. The validation layer lives
+in :mod:`neuralatlas.cli.checks`, the output transaction in
+:mod:`neuralatlas.cli.transaction`; both are re-exported here.
+"""
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Optional
+
+from .checks import (CheckError, UsageError, count, finite, positive, seed_type, validate, InputFile, InputPath,
+                     OutputFile, OutputDir, ExportFile, Distinct, MAX_STEPS, MAX_SEED)
+from .transaction import OutputTransaction
+
+__all__ = ["EXIT_USER_ERROR", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "json_safe", "print_json", "report",
+           "preview_path", "add_common_options", "add_device_option", "add_seed_option", "deprecated_alias",
+           "resolve_device", "call_with_device", "progress_enabled", "Progress", "cleaning_notes", "warn",
+           "load_map", "load_or_prepare", "map_for", "CheckError", "UsageError", "count", "finite", "positive",
+           "seed_type", "validate", "InputFile", "InputPath", "OutputFile", "OutputDir", "ExportFile", "Distinct",
+           "OutputTransaction", "MAX_STEPS", "MAX_SEED", "add_export_options", "export_into"]
+
+EXIT_USER_ERROR = 2
+EXIT_INTERNAL = 1
+EXIT_INTERRUPTED = 130
+
+
+# ----------------------------------------------------------------------------
+# output
+# ----------------------------------------------------------------------------
+def json_safe(o):
+    """``o`` with non-finite floats as JSON-representable values (NaN → null, ±inf → "inf"/"-inf")."""
+    if isinstance(o, float) and not math.isfinite(o):
+        return None if math.isnan(o) else ("inf" if o > 0 else "-inf")
+    if isinstance(o, dict):
+        return {k: json_safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [json_safe(v) for v in o]
+    if isinstance(o, Path):
+        return str(o)
+    return o
+
+
+def print_json(doc: dict) -> None:
+    print(json.dumps(json_safe(doc), indent=2))
+
+
+def report(args, doc: dict, text: Callable[[dict], str]) -> None:
+    """Print a command's result: JSON with ``--json``, else ``text(doc)`` plus the report, export and cleaning lines."""
+    if getattr(args, "json", False):
+        print_json(doc)
+        return
+    out = text(doc)
+    if doc.get("report") and str(doc["report"]) not in out:  # written by --report DIR
+        out += f"\n  report    {doc['report']}"
+    for f in doc.get("exported", []) or []:
+        if str(f) not in out:
+            out += f"\n  exported  {f}"
+    if "cleaning" in doc and "cleaning  " not in out:
+        out += "".join(f"\n  cleaning  {c}" for c in doc["cleaning"])
+    print(out)
+
+
+def preview_path(out: Path) -> Path:
+    """``x.npz`` → ``x.png`` (the preview written next to a result)."""
+    out = Path(out)
+    return out.with_name(out.name[: -len(".npz")] + ".png") if out.name.endswith(".npz") else out.with_suffix(".png")
+
+
+_WARNED: set[str] = set()
+
+
+def warn(message: str) -> None:
+    """One warning line on stderr, once per message (the API's logger may have printed it already)."""
+    if message in _WARNED:
+        return
+    _WARNED.add(message)
+    print(f"warning: {message}", file=sys.stderr)
+
+
+class WarnOnce:
+    """A logging filter: a warning already printed (by :func:`warn` or a logger) is not printed again."""
+
+    def filter(self, record) -> bool:  # noqa: A003 - logging's name
+        import logging
+
+        if record.levelno < logging.WARNING:
+            return True
+        msg = record.getMessage()
+        if msg in _WARNED:
+            return False
+        _WARNED.add(msg)
+        return True
+
+
+# ----------------------------------------------------------------------------
+# the one vocabulary
+# ----------------------------------------------------------------------------
+def add_common_options(parser: argparse.ArgumentParser) -> None:
+    """``-v/--verbose``, ``--debug``, ``-q/--quiet`` (on every sub-command through ``parents=``)."""
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress (INFO) to stderr")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+
+
+def add_seed_option(parser: argparse.ArgumentParser, default: int = 0) -> None:
+    parser.add_argument("--seed", type=seed_type, default=default,
+                        help=f"random seed, 0 ≤ SEED < 2**32 (default {default})")
+
+
+def add_device_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto",
+                        help="where to train or render: auto (CUDA when present, the default), cpu or cuda")
+
+
+class _Deprecated(argparse.Action):
+    """An old spelling that still works for one release, with a one-line warning on stderr."""
+
+    def __init__(self, option_strings, dest, new: str = "", **kw):
+        self.new = new
+        super().__init__(option_strings, dest, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"warning: {option_string} is deprecated, use {self.new} (the old spelling goes in the next release)",
+              file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
+def deprecated_alias(parser: argparse.ArgumentParser, old: str, new: str, dest: str, **kw) -> None:
+    """Accept ``old`` as a hidden, deprecated spelling of ``new`` (same ``dest``, same ``type``/``nargs``)."""
+    parser.add_argument(old, dest=dest, action=_Deprecated, new=new, help=argparse.SUPPRESS,
+                        default=argparse.SUPPRESS, **kw)
+
+
+def resolve_device(name: Optional[str]) -> str:
+    """``auto`` → ``cuda`` when present else ``cpu``; ``cuda`` without CUDA is a :class:`UsageError`."""
+    import torch
+
+    if name in (None, "auto"):
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise UsageError("--device cuda: this torch build or machine has no CUDA device (use --device cpu or auto)")
+    if name not in ("cpu", "cuda"):
+        raise UsageError(f"--device {name}: choose auto, cpu or cuda")
+    return name
+
+
+def call_with_device(fn, device: str, *args, **kw):
+    """``fn(*args, **kw)``, passing ``device=`` only off the CPU (and only to an API that takes it)."""
+    if device != "cpu":
+        if "device" not in inspect.signature(fn).parameters:
+            raise UsageError(f"--device {device}: {fn.__name__} runs on the CPU only in this version")
+        kw["device"] = device
+    return fn(*args, **kw)
+
+
+# ----------------------------------------------------------------------------
+# progress
+# ----------------------------------------------------------------------------
+def progress_enabled(args) -> bool:
+    """Bars only on a terminal, and not with ``--json`` or ``--quiet``."""
+    if getattr(args, "json", False) or getattr(args, "quiet", False):
+        return False
+    try:
+        return bool(sys.stderr.isatty())
+    except (AttributeError, ValueError):
+        return False
+
+
+class Progress:
+    """A tqdm bar on stderr: step, loss, elapsed and the remaining budget (steps or seconds).
+
+    ``bar.step(step, loss=None)`` fits every trainer's callback; ``bar.message(text)``
+    shows a stage line. A disabled bar does nothing (no tqdm import).
+    """
+
+    def __init__(self, desc: str, *, enabled: bool, steps: Optional[int] = None, budget_s: Optional[float] = None):
+        self.enabled, self.steps, self.budget_s = enabled, steps, budget_s
+        self.t0 = time.perf_counter()
+        self.bar = None
+        if enabled:
+            from tqdm.auto import tqdm
+
+            if steps is not None:
+                self.bar = tqdm(total=steps, desc=desc, unit="step", leave=False, mininterval=0.5, file=sys.stderr)
+            else:
+                total = round(budget_s) if budget_s else None
+                self.bar = tqdm(total=total, desc=desc, unit="s", leave=False, mininterval=0.5, file=sys.stderr,
+                                bar_format="{desc}: {n:.0f}/{total_fmt} s |{bar}| {postfix}")
+
+    def step(self, step: int, loss=None, *_):
+        if self.bar is None:
+            return
+        if isinstance(loss, dict):
+            loss = loss.get("loss", loss.get("total"))
+        try:
+            loss = float(loss) if loss is not None else None
+        except (TypeError, ValueError):
+            loss = None
+        post = f"step {step}" + (f", loss {loss:.3e}" if loss is not None else "")
+        if self.steps is not None:
+            self.bar.set_postfix_str(post, refresh=False)
+            self.bar.update(step - self.bar.n)
+        else:
+            done = min(time.perf_counter() - self.t0, self.bar.total or float("inf"))
+            self.bar.set_postfix_str(post, refresh=False)
+            self.bar.update(done - self.bar.n)
+
+    __call__ = step
+
+    def message(self, text: str) -> None:
+        if self.bar is not None:
+            self.bar.set_description_str(str(text)[:60], refresh=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+# ----------------------------------------------------------------------------
+# loading results, cleaning notes
+# ----------------------------------------------------------------------------
+def cleaning_notes(surface) -> list[str]:
+    """The cleaning log of a prepared surface, as ``prepare`` prints it."""
+    meta = getattr(surface, "meta", None) or {}
+    return [step["message"] if isinstance(step, dict) else str(step) for step in meta.get("cleaning", [])]
+
+
+def load_map(path: str, device: Optional[str] = None):
+    from ..maps.surface_map import NeuralSurfaceMap
+
+    return NeuralSurfaceMap.load(path, device=device)
+
+
+def load_or_prepare(path: str, command_line: Optional[str], notes: Optional[list] = None):
+    """A prepared surface from a ``.npz`` result, or prepared from a mesh file (its cleaning notes → ``notes``)."""
+    from ..io.npzfile import read_meta
+    from ..preparation import prepare
+    from ..prepared import PreparedSurface
+
+    if path.endswith(".npz"):
+        kind = read_meta(path).get("kind")
+        if kind != "prepared_surface":
+            from ..errors import FormatError
+
+            raise FormatError(f"{path}: is a {kind!r} file, expected a mesh or a prepared surface")
+        return PreparedSurface.load(path)
+    surf = prepare(path, command=command_line)
+    if notes is not None:
+        notes.extend(cleaning_notes(surf))
+    return surf
+
+
+def map_for(path: str, cut, fit_budget: float, seed: int, command_line: Optional[str], *, device: str = "cpu",
+            notes: Optional[list] = None, fit_steps: Optional[int] = None):
+    """A fitted map from a map file, or prepared (cut through ``cut``) and fitted from a mesh."""
+    from ..io.npzfile import read_meta
+    from ..maps import fit_surface_map, preset
+    from ..preparation import prepare
+
+    if path.endswith(".npz"):
+        kind = read_meta(path).get("kind")
+        if kind == "neural_surface_map":
+            return load_map(path, device=device)
+        if kind == "prepared_surface":
+            from ..prepared import PreparedSurface
+
+            surf = PreparedSurface.load(path)
+        else:
+            from ..errors import FormatError
+
+            raise FormatError(f"{path}: is a {kind!r} file, expected a mesh or a fitted map")
+    else:
+        surf = prepare(path, cut_through=cut, command=command_line)
+        if notes is not None:
+            notes.extend(f"{Path(path).name}: {n}" for n in cleaning_notes(surf))
+    over = {"budget_s": fit_budget}
+    if fit_steps is not None:
+        over["steps"] = fit_steps
+    return fit_surface_map(surf, preset("fast", **over), seed=seed, device=device)
+
+
+# ----------------------------------------------------------------------------
+# export hooks (neuralatlas.export, implemented by the export package)
+# ----------------------------------------------------------------------------
+EXPORT_SUFFIXES = (".obj", ".glb", ".ply")
+
+
+def add_export_options(parser: argparse.ArgumentParser) -> None:
+    """``--export FILE.obj|.glb|.ply`` and ``--checker`` on every command that makes UVs."""
+    parser.add_argument("--export", metavar="FILE", help="also write the mesh with its UVs (.obj + .mtl/.png, .glb "
+                                                          "or .ply; UVs scaled into [0, 1]²)")
+    parser.add_argument("--checker", action="store_true", help="texture the exported mesh with a checkerboard")
+
+
+def export_into(tx: OutputTransaction, result, target, *, texture=None, checker: bool = False) -> list[str]:
+    """``export_result`` into a staging folder of ``tx``: the mesh and its sidecars land beside ``target`` on commit."""
+    try:
+        from ..export import export_result
+    except ImportError as exc:  # the export package is not installed in this build
+        from ..errors import NeuralAtlasError
+
+        raise NeuralAtlasError(f"--export: mesh export is not available in this build ({exc})") from None
+    target = Path(target)
+    stage = tx.folder(target.parent)
+    written = export_result(result, stage / target.name, texture=texture, checker=checker)
+    return [str(target.parent / Path(p).name) for p in written]

@@ -1,0 +1,29 @@
+"""``demo``: the whole pipeline on the embedded spot mesh → DIR/report.html."""
+from __future__ import annotations
+
+import argparse
+
+from .common import OutputDir, add_seed_option, progress_enabled, report
+
+__all__ = ["register", "cmd_demo"]
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """prepare → fit → parametrize → map → transfer on the embedded spot mesh; DIR/report.html (neuralatlas.demo)."""
+    from ..demo import demo_preset, demo_text, run_demo
+
+    cfg = demo_preset("quick" if args.quick else "full", seed=args.seed)
+    res = run_demo(args.output, cfg, progress=progress_enabled(args), command=args.command_line)
+    report(args, res.to_dict(), demo_text)
+    return 0
+
+
+def register(sub, common) -> None:
+    sd = sub.add_parser("demo", parents=[common], help="the whole pipeline on the embedded spot mesh → DIR/report.html",
+                        description="prepare → fit → parametrize → surface-to-surface map (with keypoints) onto a "
+                                    "deformed spot → texture transfer, then a self-contained DIR/report.html.")
+    sd.add_argument("-o", "--output", default="out/demo", help="output folder (default out/demo)")
+    sd.add_argument("--quick", action="store_true", help="short budgets (about 2 minutes instead of 10)")
+    add_seed_option(sd)
+    sd.add_argument("--json", action="store_true")
+    sd.set_defaults(func=cmd_demo, checks=[OutputDir("output", "-o/--output")])
