@@ -217,6 +217,8 @@ class OutputFile:
         name = _label(self.dest, self.label)
         for v in _values(args, self.dest):
             path = Path(v)
+            if path.is_dir():
+                raise CheckError(f"{path}: is a folder, expected a file name ({name})")
             if self.suffixes and not any(v.lower().endswith(s) for s in self.suffixes):
                 raise CheckError(f"{v}: {name} must end in {' or '.join(self.suffixes)}")
             self._one(path, name, ctx)
