@@ -1,5 +1,9 @@
 import sys
 
-from neuralatlas.cli.main import main
+try:
+    from neuralatlas.cli.main import main
+except KeyboardInterrupt:  # Ctrl-C while importing: nothing was written
+    sys.stderr.write("neuralatlas: interrupted\n")
+    sys.exit(130)
 
 sys.exit(main())

@@ -3,6 +3,8 @@ import json
 import subprocess
 import sys
 
+import numpy as np
+
 
 from meshes import sphere
 
@@ -23,9 +25,31 @@ def test_prepare_json_and_preview(tmp_path, data_dir):
         assert k in doc
     assert doc["boundary_loops_after"] == 1 and doc["uv_flipped_triangles"] == 0
     assert out.exists() and (tmp_path / "woody.png").exists()
-    assert doc["uv_sym_dirichlet_mean"] >= 4.0
+    # the reported mean is the area-weighted symmetric Dirichlet energy of the saved UVs (computed here with numpy)
+    from neuralatlas.prepared import PreparedSurface
+
+    surf = PreparedSurface.load(out)
+    sd, area = _sym_dirichlet(surf.V, surf.F, surf.UV)
+    assert np.all(sd >= 4.0 - 1e-9)  # σ1² + σ2² + σ1⁻² + σ2⁻² ≥ 4, equality at an isometry
+    assert abs(doc["uv_sym_dirichlet_mean"] - float((sd * area).sum() / area.sum())) < 1e-6 * doc["uv_sym_dirichlet_mean"]
+    assert abs(doc["uv_sym_dirichlet_median"] - float(np.median(sd))) < 1e-6 * doc["uv_sym_dirichlet_median"]
     r = run("info", out, "--json")
     assert r.returncode == 0 and json.loads(r.stdout)["kind"] == "prepared_surface"
+
+
+def _sym_dirichlet(V, F, UV):
+    """Per-triangle |J|²_F + |J⁻¹|²_F of the PL map surface → UV, and the triangle areas (independent of the package)."""
+    P = V[F]
+    e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+    x = e1 / np.linalg.norm(e1, axis=1, keepdims=True)
+    n = np.cross(e1, e2)
+    y = np.cross(n / np.linalg.norm(n, axis=1, keepdims=True), x)
+    X = np.stack([np.stack([(e1 * x).sum(1), (e1 * y).sum(1)], 1), np.stack([(e2 * x).sum(1), (e2 * y).sum(1)], 1)], 2)
+    U = UV[F]
+    Uedges = np.stack([U[:, 1] - U[:, 0], U[:, 2] - U[:, 0]], 2)
+    J = Uedges @ np.linalg.inv(X)
+    sd = (J ** 2).sum((1, 2)) + (np.linalg.inv(J) ** 2).sum((1, 2))
+    return sd, 0.5 * np.linalg.norm(n, axis=1)
 
 
 def _bad_inputs(tmp_path):
@@ -83,3 +107,30 @@ def test_genus1_prepare(tmp_path):
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert doc["genus"] == 1 and doc["boundary_loops_after"] == 1 and doc["euler_characteristic_after"] == 1
+
+
+def test_atlas_choices_match_the_api():
+    from neuralatlas.atlas.train import METHODS, PRESETS
+    from neuralatlas.cli.atlas import ATLAS_METHODS, ATLAS_PRESETS
+
+    assert tuple(PRESETS) == ATLAS_PRESETS and tuple(METHODS) == ATLAS_METHODS
+
+
+def test_fit_of_a_mesh_prints_the_cleaning_notes(tmp_path):
+    """Issue 16 item 9: fit given a mesh reports what cleaning dropped, as prepare does (text and JSON)."""
+    V, F = sphere(1)
+    tail = len(V)
+    lines = [f"v {a:.9g} {b:.9g} {c:.9g}" for a, b, c in V] + ["v 5 5 5", "v 6 5 5", "v 5 6 5"]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in F] + [f"f {tail + 1} {tail + 2} {tail + 3}"]
+    mesh = tmp_path / "two.obj"
+    mesh.write_text("\n".join(lines) + "\n")
+    r = run("prepare", mesh, "-o", tmp_path / "p.npz", "--json", "--no-preview")
+    assert r.returncode == 0, r.stderr
+    notes = json.loads(r.stdout)["cleaning"]
+    assert notes and any("component" in n for n in notes), notes
+    r = run("fit", mesh, "-o", tmp_path / "f.npz", "--steps", "2", "--json", "--no-preview")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["cleaning"] == notes
+    r = run("fit", mesh, "-o", tmp_path / "f.npz", "--steps", "2", "--no-preview")
+    assert r.returncode == 0, r.stderr
+    assert all(f"cleaning  {n}" in r.stdout for n in notes)

@@ -10,7 +10,13 @@ from .common import (ExportFile, InputFile, OutputDir, OutputFile, OutputTransac
                      add_export_options, add_seed_option, count, deprecated_alias, export_into, finite, positive,
                      print_json, progress_enabled, resolve_device)
 
-__all__ = ["register", "cmd_atlas", "cmd_atlas_eval", "write_atlas_outputs"]
+__all__ = ["register", "cmd_atlas", "cmd_atlas_eval", "write_atlas_outputs", "ATLAS_PRESETS", "ATLAS_METHODS"]
+
+#: the names of neuralatlas.atlas.train.PRESETS and METHODS (spelled out so that building the parser does not
+#: import torch; tests/cli/test_cli.py checks they agree)
+ATLAS_PRESETS = ("fast", "paper")
+ATLAS_METHODS = ("full", "phi-psi-n-r-p", "phi-n-r-p", "phi-n-r", "phi-n", "phi", "atlasnet-1", "atlasnet-10",
+                 "atlasnet2-1", "atlasnet2-10")
 
 
 def _outputs_dir(out: Path) -> Path:
@@ -145,8 +151,7 @@ def cmd_atlas_eval(args: argparse.Namespace) -> int:
 
 def register(sub, common) -> None:
     """Add the ``atlas`` and ``atlas-eval`` sub-commands to ``sub`` (argparse subparsers)."""
-    from ..atlas.train import METHODS, PRESETS
-
+    PRESETS, METHODS = ATLAS_PRESETS, ATLAS_METHODS
     sa = sub.add_parser("atlas", parents=[common], help="learn a joint surface atlas of one shape or a collection",
                         description="Learn a 2D domain (a mixture of Gaussians), parametrisations φ and chart maps "
                                     "ψ for meshes of any topology or oriented point clouds (.xyz/.ply/.npz with "

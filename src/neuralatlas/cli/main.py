@@ -75,6 +75,9 @@ def main(argv: Sequence[str] | None = None, *, dry_run: bool = False) -> int:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:  # argparse: --help, --version (0) or a usage error (2, one line printed)
         return int(exc.code or 0) if not isinstance(exc.code, str) else EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print("neuralatlas: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     args.command_line = "neuralatlas " + shlex.join(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
