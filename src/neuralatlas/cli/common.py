@@ -218,8 +218,13 @@ class Progress:
     __call__ = step
 
     def message(self, text: str) -> None:
+        """A stage line (the implicit trainers report stages, not steps); a time bar also moves on."""
         if self.bar is not None:
-            self.bar.set_description_str(str(text)[:60], refresh=True)
+            self.bar.set_description_str(str(text)[:60], refresh=False)
+            if self.steps is None:
+                done = min(time.perf_counter() - self.t0, self.bar.total or float("inf"))
+                self.bar.update(done - self.bar.n)
+            self.bar.refresh()
 
     def close(self) -> None:
         if self.bar is not None:

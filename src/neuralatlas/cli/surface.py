@@ -6,7 +6,7 @@ import time
 from pathlib import Path
 
 from .checks import MAX_RESOLUTION, MAX_SLIM_ITERATIONS, MAX_STEPS
-from .common import (ExportFile, InputFile, OutputDir, OutputFile, OutputTransaction, add_device_option,
+from .common import (ExportFile, InputFile, OutputDir, OutputFile, OutputTransaction, Progress, add_device_option,
                      add_export_options, add_seed_option, cleaning_notes, count, export_into, load_map,
                      load_or_prepare, positive, preview_path, progress_enabled, report, resolve_device)
 
@@ -207,7 +207,8 @@ def cmd_parametrize(args: argparse.Namespace) -> int:
                             source_jacobian=args.source_jacobian,
                             **({"discretisation": args.discretisation} if args.discretisation else {}))
     t0 = time.perf_counter()
-    res = parametrize(phi, cfg, seed=args.seed, progress=progress_enabled(args))
+    with Progress("parametrize", enabled=progress_enabled(args), steps=args.steps, budget_s=args.budget) as bar:
+        res = parametrize(phi, cfg, seed=args.seed, callback=bar.step)
     res.meta["command"] = args.command_line
     m = res.meta["metrics"]
     doc = {"output": args.output, "energy": args.energy, "boundary": args.boundary, **m}

@@ -21,7 +21,7 @@ import logging
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 import torch
@@ -243,8 +243,11 @@ class NeuralParameterization:
 
 
 def parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = None, *, seed: int = 0,
-                slim_iterations: int = 100, progress: bool = False) -> NeuralParameterization:
+                slim_iterations: int = 100, progress: bool = False,
+                callback: Optional[Callable[[int, float], None]] = None) -> NeuralParameterization:
     """Optimise h so that f(φ(p)) = h(p) has least distortion; evaluate on the mesh against SLIM.
+
+    ``callback(step, loss)`` is called every 10 steps (and after the first).
 
     Returns a :class:`NeuralParameterization` whose ``meta["metrics"]`` has
     ``d_iso_median``, ``d_iso_mean``, ``d_conf_median``, ``flipped_triangles``
@@ -308,6 +311,8 @@ def parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = Non
         if step % 25 == 0 or step == 1:
             history.append({"step": step, "seconds": round(time.perf_counter() - t0, 3), "loss": float(loss.detach()),
                             "distortion": float(Dm.detach())})
+        if callback is not None and (step % 10 == 0 or step == 1):
+            callback(step, float(loss.detach()))
     seconds = time.perf_counter() - t0
     with torch.no_grad():
         UV = h(torch.as_tensor(surf.UV, dtype=dt, device=dev)).double().cpu().numpy()
