@@ -217,3 +217,18 @@ def test_good_command_lines_validate(files, capsys):
                  ["collection", f["mesh"], f["mesh"], "--keypoints", f["kp"], f["kp"], "-o", f["tmp"] / "c"]):
         assert main([str(a) for a in argv], dry_run=True) == 0, (argv, capsys.readouterr().err)
     assert not (f["tmp"] / "new").exists()  # validation creates nothing
+
+
+def test_export_option_is_checked_before_work(files, capsys):
+    import importlib.util
+
+    argv = ["prepare", files["mesh"], "-o", files["tmp"] / "p.npz", "--export", files["tmp"] / "mesh_uv.obj"]
+    if importlib.util.find_spec("neuralatlas.export") is None:
+        check_rejected(capsys, argv, "--export", "not available")
+    else:
+        assert main([str(a) for a in argv], dry_run=True) == 0
+    # the OBJ's sidecars may not overwrite an input or another output either
+    check_rejected(capsys, ["prepare", files["mesh"], "-o", files["tmp"] / "q.npz", "--export",
+                            files["tmp"] / "q.obj"], "q.png")
+    check_rejected(capsys, ["map", files["mesh"], files["mesh"], "-o", files["tmp"] / "m.npz", "--export",
+                            files["mesh"]], "overwrite the input")

@@ -235,6 +235,15 @@ class ExportFile(OutputFile):
 
         super().__init__(dest, label, suffixes=(".obj", ".glb", ".ply"), also=sidecars)
 
+    def __call__(self, args, ctx) -> None:
+        super().__call__(args, ctx)
+        if _values(args, self.dest) and self.dest == "export":
+            import importlib.util
+
+            if importlib.util.find_spec("neuralatlas.export") is None:
+                raise CheckError(f"{_label(self.dest, self.label)}: mesh export is not available in this build "
+                                 "(the neuralatlas.export package is missing)")
+
 
 class OutputDir:
     """``dest`` is a folder this command writes into: a folder or nothing there, creatable, no input."""

@@ -283,7 +283,7 @@ def register(sub, common) -> None:
     add_report_option(sf)
     sf.set_defaults(func=cmd_fit, checks=[
         InputFile("input", "MESH_OR_PREPARED"), InputFile("resume"),
-        OutputFile(suffixes=(".npz",), also=_preview_unless), OutputFile("checkpoint", "--checkpoint"),
+        OutputFile(suffixes=(".npz",), also=_preview_unless), OutputFile("checkpoint", "--checkpoint", when=lambda a: a.checkpoint != a.resume),
         report_dir, _device_rule])
 
     se = sub.add_parser("eval", parents=[common], help="accuracy of a fitted map against its surface")
