@@ -3,7 +3,6 @@ options and output paths before any work, with exit 2 and one line naming the op
 import os
 import time
 
-import numpy as np
 import pytest
 
 from neuralatlas.cli.main import main

@@ -63,7 +63,6 @@ def cmd_collection(args: argparse.Namespace) -> int:
     from ..io.keypoints import read_keypoints
     from ..maps.collection import PICTURE_NAME, collection_preset, map_collection, render_collection
 
-    k = len(args.shapes)
     cuts = args.cut_through or args.keypoints
     out = Path(args.output)
     kps = [read_keypoints(p) for p in args.keypoints]

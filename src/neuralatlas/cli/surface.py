@@ -283,7 +283,8 @@ def register(sub, common) -> None:
     add_report_option(sf)
     sf.set_defaults(func=cmd_fit, checks=[
         InputFile("input", "MESH_OR_PREPARED"), InputFile("resume"),
-        OutputFile(suffixes=(".npz",), also=_preview_unless), OutputFile("checkpoint", "--checkpoint", when=lambda a: a.checkpoint != a.resume),
+        OutputFile(suffixes=(".npz",), also=_preview_unless),
+        OutputFile("checkpoint", "--checkpoint", when=lambda a: a.checkpoint != a.resume),
         report_dir, _device_rule])
 
     se = sub.add_parser("eval", parents=[common], help="accuracy of a fitted map against its surface")
@@ -306,8 +307,8 @@ def register(sub, common) -> None:
                     help="grid resolution of a fitted map's disk (default 256)")
     sx.add_argument("--checker", action="store_true", help="texture the mesh with a checkerboard")
     sx.add_argument("--json", action="store_true")
-    sx.set_defaults(func=cmd_export, checks=[InputFile("result", "RESULT", dir_ok=True), ExportFile("output",
-                                                                                                    "-o/--output")])
+    sx.set_defaults(func=cmd_export, checks=[InputFile("result", "RESULT", dir_ok=True),
+                                             ExportFile("output", "-o/--output")])
 
     spz = sub.add_parser("parametrize", parents=[common], help="neural UV map h minimising the true distortion",
                          description="Optimise h: Ω → R² so that f(φ(p)) = h(p) minimises symmetric Dirichlet "
