@@ -128,6 +128,7 @@ def test_map_missing_target_fails_before_fitting_the_source(files, capsys):
 # -- item 13: a folder where a file is expected says so --------------------------------------------------------------
 def test_a_folder_is_not_no_such_file(files, capsys):
     for argv in (["info", files["dir"]], ["report", files["dir"], "-o", files["tmp"] / "r"],
+                 ["transfer", files["dir"], "--points", files["kp"]],
                  ["prepare", files["dir"], "-o", files["tmp"] / "p.npz"], ["eval", files["dir"]]):
         line = check_rejected(capsys, argv, "folder")
         assert "no such file" not in line

@@ -117,6 +117,9 @@ def _transfer_from_collection(args: argparse.Namespace) -> int:
 
 
 def _transfer_rules(args) -> None:
+    if Path(args.map).is_dir() and not (Path(args.map) / "collection.npz").is_file():
+        raise UsageError(f"{args.map}: is a folder without a collection.npz, expected a map pair, an atlas or a "
+                         "collection folder")
     if args.points is None and args.dense is None and args.texture_out is None:
         raise UsageError("give --points FILE, --dense OUT.npz or --texture-out DIR")
 
