@@ -245,8 +245,11 @@ def _ground_truth(pair, V_tgt_input: np.ndarray) -> dict:
 
 
 def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progress: bool = True,
-             command: Optional[str] = None) -> DemoResult:
-    """Run the whole demo into ``output`` and write ``output/report.html``; returns a :class:`DemoResult`."""
+             command: Optional[str] = None, device: Optional[str] = None) -> DemoResult:
+    """Run the whole demo into ``output`` and write ``output/report.html``; returns a :class:`DemoResult`.
+
+    ``device``: where the maps are fitted (default CUDA when available); the later stages follow the maps.
+    """
     from .data import data_path
     from .geometry.io import read_mesh
     from .io.keypoints import Keypoints
@@ -303,7 +306,7 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
             over = {"budget_s": cfg.fit_budget_s, **({"steps": cfg.fit_steps} if cfg.fit_steps else {})}
             maps = []
             for surf, name in ((surf_s, "spot"), (surf_t, "spot_deformed")):
-                phi = fit_surface_map(surf, preset("fast", **over), seed=cfg.seed, progress=progress)
+                phi = fit_surface_map(surf, preset("fast", **over), seed=cfg.seed, progress=progress, device=device)
                 phi.meta["metrics"] = evaluate_map(phi, samples=cfg.eval_samples, chamfer_samples=cfg.eval_samples,
                                                    resolution=cfg.eval_resolution)
                 phi.meta["command"] = command
@@ -315,7 +318,7 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
 
         def baseline():
             over = {"budget_s": cfg.fit_budget_s, **({"steps": cfg.fit_steps} if cfg.fit_steps else {})}
-            phi = fit_surface_map(surf_s, preset("paper", **over), seed=cfg.seed, progress=progress)
+            phi = fit_surface_map(surf_s, preset("paper", **over), seed=cfg.seed, progress=progress, device=device)
             # the paper network (10 residual blocks of 256) is slow to evaluate on a CPU: a fifth of the samples
             n = max(cfg.eval_samples // 5, 5_000)
             phi.meta["metrics"] = evaluate_map(phi, samples=n, chamfer_samples=n, resolution=min(cfg.eval_resolution, 128))

@@ -195,7 +195,7 @@ def test_every_stochastic_command_has_seed_and_trainers_have_device():
     opts = {name: {s for a in p._actions for s in a.option_strings} for name, p in sub.items()}
     for name in ("fit", "parametrize", "map", "collection", "atlas", "atlas-eval", "implicit", "prune", "demo"):
         assert "--seed" in opts[name], name
-    for name in ("fit", "parametrize", "map", "collection", "atlas", "implicit", "render", "prune"):
+    for name in ("fit", "parametrize", "map", "collection", "atlas", "implicit", "render", "prune", "demo"):
         assert "--device" in opts[name], name
     for name, o in opts.items():
         assert "--quiet" in o, name

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import OutputDir, add_seed_option, progress_enabled, report
+from .common import OutputDir, add_device_option, add_seed_option, progress_enabled, report, resolve_device
 
 __all__ = ["register", "cmd_demo"]
 
@@ -13,7 +13,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from ..demo import demo_preset, demo_text, run_demo
 
     cfg = demo_preset("quick" if args.quick else "full", seed=args.seed)
-    res = run_demo(args.output, cfg, progress=progress_enabled(args), command=args.command_line)
+    res = run_demo(args.output, cfg, progress=progress_enabled(args), command=args.command_line, device=args.device)
     report(args, res.to_dict(), demo_text)
     return 0
 
@@ -25,5 +25,10 @@ def register(sub, common) -> None:
     sd.add_argument("-o", "--output", default="out/demo", help="output folder (default out/demo)")
     sd.add_argument("--quick", action="store_true", help="short budgets (about 2 minutes instead of 10)")
     add_seed_option(sd)
+    add_device_option(sd)
     sd.add_argument("--json", action="store_true")
-    sd.set_defaults(func=cmd_demo, checks=[OutputDir("output", "-o/--output")])
+    sd.set_defaults(func=cmd_demo, checks=[OutputDir("output", "-o/--output"), _device_rule])
+
+
+def _device_rule(args) -> None:
+    args.device = resolve_device(args.device)
