@@ -112,13 +112,15 @@ def test_output_paths_checked_up_front(files, capsys):
     assert not (f["tmp"] / "f.npz").exists()
 
 
-def test_map_missing_target_fails_before_fitting_the_source(files, capsys):
-    t0 = time.perf_counter()
+def test_map_missing_target_fails_before_fitting_the_source(files, capsys, monkeypatch):
+    def no_fit(*a, **k):
+        raise AssertionError("the source was fitted before the target was checked")
+
+    monkeypatch.setattr("neuralatlas.cli.maps.map_for", no_fit)
     rc = main(["map", files["mesh"], str(files["tmp"] / "missing.obj"), "-o", str(files["tmp"] / "m.npz"),
                "--fit-budget", "30"])
     lines = _err(capsys)
     assert rc == 2 and len(lines) == 1 and "missing.obj" in lines[0] and "TGT" in lines[0]
-    assert time.perf_counter() - t0 < 5.0       # the 30 s source fit never started
     check_rejected(capsys, ["map", files["mesh"], files["mesh"], "-o", files["tmp"] / "m.npz",
                             "--keypoints-src", files["kp"]], "--keypoints-tgt")
     check_rejected(capsys, ["map", files["mesh"], files["mesh"], "-o", files["tmp"] / "m.npz",
@@ -232,3 +234,19 @@ def test_export_option_is_checked_before_work(files, capsys):
                             files["tmp"] / "q.obj"], "q.png")
     check_rejected(capsys, ["map", files["mesh"], files["mesh"], "-o", files["tmp"] / "m.npz", "--export",
                             files["mesh"]], "overwrite the input")
+
+
+def test_atlas_bad_texture_fails_before_training_and_keeps_the_old_atlas(files, capsys, monkeypatch):
+    """Issue 16 item 4: ``atlas --texture BAD`` left a new a.npz and an empty mesh folder behind."""
+    def no_training(*a, **k):
+        raise AssertionError("the atlas was trained before the texture was read")
+
+    monkeypatch.setattr("neuralatlas.atlas.train.fit_atlas", no_training)
+    old = files["tmp"] / "a.npz"
+    old.write_bytes(b"old atlas")
+    bad = files["tmp"] / "bad.png"
+    bad.write_text("not an image")
+    rc = main(["atlas", files["mesh"], "-o", str(old), "--texture", str(bad), "--steps", "50"])
+    lines = _err(capsys)
+    assert rc == 2 and len(lines) == 1 and "bad.png" in lines[0], lines
+    assert old.read_bytes() == b"old atlas" and not (files["tmp"] / "a_meshes").exists()
