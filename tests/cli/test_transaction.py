@@ -170,3 +170,23 @@ def test_sigint_subprocess_at_several_times(fitted):
             seen.add("new")
         assert not _leftovers(out.parent)
     assert seen
+
+
+def test_export_of_a_map_as_obj_and_ply(fitted, capsys):
+    """``export RESULT -o FILE``: a fitted map's mesh of φ (OBJ as before, PLY/GLB through trimesh), UVs in [0, 1]²."""
+    import json
+
+    import numpy as np
+    import trimesh
+
+    _, out, _ = fitted
+    for name in ("phi.obj", "phi.ply"):
+        target = out.parent / name
+        assert main(["export", str(out), "-o", str(target), "--resolution", "12", "--json"]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        m = trimesh.load(target, process=False, force="mesh")
+        assert len(m.faces) == doc["faces"] > 0 and len(m.vertices) == doc["vertices"]
+        if name.endswith(".ply"):
+            uv = np.asarray(m.visual.uv)
+            assert uv.min() >= -1e-9 and uv.max() <= 1 + 1e-9
+    assert not _leftovers(out.parent)
