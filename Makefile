@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	# The CPU build on this machine's disk; an unpinned torch would pull a multi-GB CUDA build.
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e '.[test,xatlas]'
+	$(PY) -m pip install --quiet -e '.[test,xatlas,distributed]'
 	touch $(STAMP)
 
 demo: $(STAMP)

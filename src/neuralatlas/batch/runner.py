@@ -135,7 +135,9 @@ def run_batch(manifest: Manifest, options: BatchOptions, output: str | Path, *, 
 
     started_ray = False
     if not ray.is_initialized():
-        kw = {"include_dashboard": False, "log_to_driver": False, **(ray_init or {})}
+        import logging
+
+        kw = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.WARNING, **(ray_init or {})}
         if address is None:
             kw["num_cpus"] = num_cpus
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")

@@ -530,6 +530,7 @@ def build_parser() -> argparse.ArgumentParser:
     __import__("neuralatlas.cli.implicit", fromlist=["register"]).register(sub, common)  # implicit, render, prune
     __import__("neuralatlas.cli.report", fromlist=["register"]).register(sub, common)  # report
     __import__("neuralatlas.cli.collection", fromlist=["register"]).register(sub, common)  # collection
+    __import__("neuralatlas.cli.batch", fromlist=["register"]).register(sub, common)  # batch
     return p
 
 
