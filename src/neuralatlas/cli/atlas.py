@@ -62,7 +62,14 @@ def cmd_atlas(args: argparse.Namespace) -> int:
     if args.budget is None and args.steps is None and len(shapes) > 1:
         cfg.budget_s = cfg.budget_s * min(len(shapes), 3)
     t0 = time.perf_counter()
-    atlas = fit_atlas(shapes, cfg, seed=args.seed, command=args.command_line)
+    if args.distributed:  # torchrun --nproc-per-node N …: shapes sharded over ranks (atlas/distributed.py)
+        from ..atlas.distributed import fit_atlas_torchrun
+
+        atlas = fit_atlas_torchrun(shapes, cfg, seed=args.seed, command=args.command_line)
+        if atlas is None:  # not rank 0: rank 0 writes the outputs
+            return 0
+    else:
+        atlas = fit_atlas(shapes, cfg, seed=args.seed, command=args.command_line)
     out = Path(args.output)
     if not out.name.endswith(".npz"):
         raise NeuralAtlasError(f"{out}: the atlas output must be a .npz file")
@@ -139,6 +146,9 @@ def register(sub, common) -> None:
     sa.add_argument("--threshold", type=float, default=0.2,
                     help="domain = density ≥ THRESHOLD × mean density of P's samples (default 0.2)")
     sa.add_argument("--report", metavar="DIR", help="also write DIR/report.html (pictures, losses, 3D views)")
+    sa.add_argument("--distributed", action="store_true",
+                    help="one atlas over the processes of a torchrun launch (torchrun --nproc-per-node N): shapes "
+                         "sharded over ranks, φ, ψ and the domain shared with DDP (gloo on CPU)")
     sa.add_argument("--json", action="store_true")
     sa.set_defaults(func=cmd_atlas)
 
