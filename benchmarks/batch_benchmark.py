@@ -1,0 +1,225 @@
+"""Batch benchmark: prepare + fit of 16 shapes, a serial loop vs `neuralatlas batch` on Ray; DDP atlases.
+
+Rows (same jobs, same fixed step count, 1 torch thread per job everywhere):
+
+* ``serial``: the jobs in this process, one after the other (:func:`neuralatlas.batch.run_job`,
+  i.e. the API calls of ``neuralatlas prepare`` + ``neuralatlas fit``, without their process starts);
+* ``ray-1``, ``ray-2``: :func:`neuralatlas.batch.run_batch` on a local cluster of 1 and 2 CPUs;
+* ``cluster-2x1``: ``ray.cluster_utils.Cluster``, two nodes of one CPU each;
+* ``ddp-1``, ``ddp-2``: ``torchrun --nproc-per-node N neuralatlas atlas … --distributed --steps S``.
+
+Every row has its own empty output folder (nothing cached). ``overhead per job`` =
+(wall × workers − Σ job seconds) / jobs: the worker-seconds a job costs beyond its own work
+(Ray start, worker processes importing torch, scheduling, idle tail). Results:
+benchmarks/results/batch.json and batch.md (commit, machine, torch threads, load before/after).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = Path("/work/shared/data")
+MESHES = ["alligator", "cheburashka", "cow", "homer", "spot", "suzanne", "teapot", "woody"]
+SHREC = [f"{c}_{k}" for c in ("teddy", "ant") for k in range(1, 5)]
+
+
+def _machine() -> dict:
+    import torch
+
+    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")),
+               platform.processor())
+    try:
+        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                                text=True).stdout.strip()
+        dirty = bool(subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
+                                    capture_output=True, text=True).stdout.strip())
+    except OSError:
+        commit, dirty = None, None
+    import ray
+
+    return {"commit": commit, "dirty": dirty, "cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__,
+            "ray": ray.__version__, "python": platform.python_version(), "torch_threads_per_job": 1}
+
+
+def _files(n: int) -> list[str]:
+    files = [DATA / "meshes" / f"{m}.obj" for m in MESHES] + [DATA / "shrec07" / f"{s}.obj" for s in SHREC]
+    return [str(f) for f in files if f.is_file()][:n]
+
+
+def _summarise(name: str, rows: list, wall: float, workers: int, extra: dict | None = None) -> dict:
+    work = sum(r["seconds"] for r in rows)
+    ok = [r for r in rows if r["status"] == "ok"]
+    return {"row": name, "workers": workers, "jobs": len(rows), "ok": len(ok),
+            "failed": [f"{r['id']}: {r['error']}" for r in rows if r["status"] != "ok"],
+            "wall_s": round(wall, 2), "job_seconds_sum": round(work, 2),
+            "jobs_per_min": round(60 * len(rows) / wall, 2),
+            "overhead_per_job_s": round((wall * workers - work) / max(len(rows), 1), 2),
+            "load_average": os.getloadavg(), **(extra or {})}
+
+
+def run_serial(manifest, opts, out: Path) -> dict:
+    import torch
+
+    from neuralatlas.batch import plan_jobs, run_job
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    rows, by_id = [], {}
+    for j in plan_jobs(manifest, opts):
+        r = run_job(j, *(by_id[d] for d in j["deps"]), root=str(out))
+        by_id[j["id"]] = r
+        rows.append(r)
+    return _summarise("serial", rows, time.perf_counter() - t0, 1)
+
+
+def run_ray(manifest, opts, out: Path, name: str, *, cpus: int | None = None, two_nodes: bool = False) -> dict:
+    import ray
+
+    from neuralatlas.batch import run_batch
+
+    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+    t0 = time.perf_counter()
+    cluster = None
+    if two_nodes:
+        from ray.cluster_utils import Cluster
+
+        cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+        cluster.add_node(num_cpus=1)
+        ray.init(address=cluster.address, log_to_driver=False, logging_level="WARNING")
+        cluster.wait_for_nodes()
+    else:
+        ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
+    t_start = time.perf_counter() - t0
+    nodes = len([n for n in ray.nodes() if n["Alive"]])
+    try:
+        res = run_batch(manifest, opts, out, progress=False)
+    finally:
+        ray.shutdown()
+        if cluster is not None:
+            cluster.shutdown()
+    wall = time.perf_counter() - t0
+    hosts = sorted({str(r.get("pid")) for r in res.rows})
+    return _summarise(name, res.rows, wall, cpus or 2, {"ray_start_s": round(t_start, 2), "nodes": nodes,
+                                                       "worker_pids": len(hosts)})
+
+
+def run_ddp(shapes: list[str], nproc: int, steps: int, points: int, out: Path) -> dict:
+    from neuralatlas.atlas.result import SurfaceAtlas
+
+    torchrun = Path(sys.executable).with_name("torchrun")
+    atlas = out / f"ddp{nproc}.npz"
+    cmd = [str(torchrun), "--nproc-per-node", str(nproc), "--master-port", str(29400 + nproc), "--module",
+           "neuralatlas", "atlas", *shapes, "-o", str(atlas), "--distributed", "--steps", str(steps),
+           "--points", str(points), "--no-mesh", "--json"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        return {"row": f"ddp-{nproc}", "error": (p.stderr or p.stdout).strip().splitlines()[-1:], "wall_s": wall}
+    a = SurfaceAtlas.load(atlas)
+    return {"row": f"ddp-{nproc}", "processes": nproc, "shapes": [Path(s).stem for s in shapes], "steps": steps,
+            "points": points, "loss_first": a.history[0]["loss"], "loss_final": a.history[-1]["loss"],
+            "train_seconds": a.train["seconds"], "seconds_per_step": a.train["seconds_per_step"],
+            "wall_s": round(wall, 2), "distributed": a.train.get("distributed"), "load_average": os.getloadavg()}
+
+
+def _write(doc: dict, out: Path) -> None:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(doc, indent=1))
+    m, L = doc["machine"], doc["load_average_start"]
+    lines = ["# Batches on Ray and atlases over torch.distributed", "",
+             f"commit {m['commit']}{' (dirty)' if m['dirty'] else ''}; {m['cpu']}, {m['cores']} cores; torch "
+             f"{m['torch']}, Ray {m['ray']}; 1 torch thread per job / process. Load average (1, 5, 15 min) at start "
+             f"{', '.join(f'{x:.1f}' for x in L)}, at end "
+             f"{', '.join(f'{x:.1f}' for x in doc.get('load_average_end') or L)} (2 cores shared with ~7 other "
+             "sessions: every time is inflated and noisy).", "",
+             f"## {doc['shapes']} shapes × prepare + fit ({doc['steps']} steps, fast preset, evaluation on "
+             f"{doc['eval_samples']} samples) = {2 * doc['shapes']} jobs", "",
+             "| row | workers | jobs ok | wall s | Σ job s | jobs/min | overhead/job s | Ray start s |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in doc["rows"]:
+        if "jobs" in r:
+            lines.append(f"| {r['row']} | {r['workers']} | {r['ok']}/{r['jobs']} | {r['wall_s']} | "
+                         f"{r['job_seconds_sum']} | {r['jobs_per_min']} | {r['overhead_per_job_s']} | "
+                         f"{r.get('ray_start_s', '–')} |")
+    fails = sorted({f for r in doc["rows"] for f in r.get("failed", [])})
+    if fails:
+        lines += ["", "Failed jobs (rows of the table, the batch went on): " + "; ".join(fails[:6])]
+    ddp = [r for r in doc["rows"] if r["row"].startswith("ddp")]
+    if ddp:
+        lines += ["", f"## One atlas, torchrun --distributed ({ddp[0].get('shapes')}, {ddp[0].get('steps')} steps, "
+                      f"{ddp[0].get('points')} points)", "",
+                  "| processes | loss at step 0 | loss at last step | train s | s/step |", "|---|---|---|---|---|"]
+        for r in ddp:
+            if "error" in r:
+                lines.append(f"| {r['row']} | error: {r['error']} | | | |")
+            else:
+                lines.append(f"| {r['processes']} | {r['loss_first']:.6g} | {r['loss_final']:.6g} | "
+                             f"{r['train_seconds']} | {r['seconds_per_step']} |")
+    if doc.get("prediction"):
+        lines += ["", "## What this predicts for 1,000 shapes on 10 nodes", "", doc["prediction"]]
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--shapes", type=int, default=16)
+    ap.add_argument("--steps", type=int, default=50, help="fit steps per shape (default 50)")
+    ap.add_argument("--eval-samples", type=int, default=5000)
+    ap.add_argument("--rows", nargs="+", default=["serial", "ray-1", "ray-2", "cluster-2x1", "ddp"])
+    ap.add_argument("--ddp-steps", type=int, default=40)
+    ap.add_argument("--ddp-points", type=int, default=500)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "batch"))
+    args = ap.parse_args(argv)
+    from neuralatlas.batch import BatchOptions, read_manifest
+
+    work = Path(tempfile.mkdtemp(prefix="na-batch-bench-"))
+    files = _files(args.shapes)
+    (work / "m.csv").write_text("mesh\n" + "\n".join(files) + "\n")
+    manifest = read_manifest(work / "m.csv")
+    opts = BatchOptions(jobs=("fit",), steps=args.steps, eval_samples=args.eval_samples, eval_resolution=64)
+    doc = {"shapes": len(files), "files": files, "steps": args.steps, "eval_samples": args.eval_samples,
+           "machine": _machine(), "load_average_start": os.getloadavg(), "rows": []}
+    out = Path(args.out)
+    try:
+        for row in args.rows:
+            d = work / row
+            if row == "serial":
+                r = run_serial(manifest, opts, d)
+            elif row in ("ray-1", "ray-2"):
+                r = run_ray(manifest, opts, d, row, cpus=int(row[-1]))
+            elif row == "cluster-2x1":
+                r = run_ray(manifest, opts, d, row, two_nodes=True)
+            elif row == "ddp":
+                shapes = [str(DATA / "shrec07" / f"{s}.obj") for s in ("teddy_1", "ant_1")]
+                for n in (1, 2):
+                    doc["rows"].append(run_ddp(shapes, n, args.ddp_steps, args.ddp_points, work))
+                    print(json.dumps(doc["rows"][-1]), flush=True)
+                    doc["load_average_end"] = os.getloadavg()
+                    _write(doc, out)
+                continue
+            else:
+                raise SystemExit(f"unknown row {row}")
+            doc["rows"].append(r)
+            print(json.dumps(r), flush=True)
+            doc["load_average_end"] = os.getloadavg()
+            _write(doc, out)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    doc["load_average_end"] = os.getloadavg()
+    _write(doc, out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
