@@ -149,3 +149,23 @@ def test_bad_mesh_is_a_failed_row_and_the_others_succeed(cluster, data):
     import html
 
     assert html.escape(rows["prepare:bad"]["error"], quote=True) in res.summary.read_text()
+
+
+def test_interrupted_driver_loses_nothing_finished(cluster, data):
+    man = read_manifest(data / "meshes")
+    opts = BatchOptions(jobs=("prepare",), boundary="square")  # new keys: nothing cached yet
+    out = data / "out"
+    first = []
+
+    def interrupt(row):  # Ctrl-C arriving in the driver right after the first job finished
+        first.append(row)
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_batch(man, opts, out, progress=False, on_row=interrupt)
+    table = {r["id"]: r for r in _rows(out / "results.jsonl")}
+    assert len(table) == 4 and table[first[0]["id"]]["status"] == "ok"
+    assert {r["status"] for r in table.values()} <= {"ok", "interrupted"}
+    again = run_batch(man, opts, out, progress=False)
+    assert again.counts["ok"] == 4
+    assert first[0]["id"] in {r["id"] for r in again.rows if r["cached"]}  # not redone
