@@ -114,3 +114,23 @@ def test_cli_rejects_bad_input_before_work(meshes, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 4 and all(e.startswith("neuralatlas: error: ") for e in err)
     assert not out.exists()  # nothing was started
+
+
+def test_parametrize_and_map_jobs_are_the_api_results(tmp_path):
+    """In-process (no Ray): each row's metrics are those stored in its result file, loadable with na.load."""
+    import neuralatlas as na
+    from neuralatlas.batch.jobs import _scalars, run_job
+
+    V, F = sphere(1)
+    write_obj(tmp_path / "a.obj", V, F)
+    write_obj(tmp_path / "b.obj", V * [1.2, 0.9, 1.0], F)
+    m = read_manifest(tmp_path, template="b")
+    rows = {}
+    for j in plan_jobs(m, BatchOptions(jobs=("parametrize", "map"), steps=3, eval_samples=500, eval_resolution=16)):
+        rows[j["id"]] = run_job(j, *(rows[d] for d in j["deps"]), root=str(tmp_path / "out"), threads=1)
+        assert rows[j["id"]]["status"] == "ok", rows[j["id"]]["error"]
+    assert set(rows) == {"prepare:a", "fit:a", "parametrize:a", "prepare:b", "fit:b", "parametrize:b", "map:a->b"}
+    for jid in ("parametrize:a", "map:a->b"):
+        res = na.load(rows[jid]["output"])
+        assert _scalars(res.meta["metrics"]) == rows[jid]["metrics"]
+    assert rows["map:a->b"]["metrics"]["iterations"] == 3
