@@ -179,7 +179,7 @@ def fit_atlas_distributed(shapes: Sequence[Shape], config: Optional[AtlasConfig]
             if progress is not None and rank == 0:
                 progress(step, rec)
         step += 1
-    if rec is not None and history[-1]["step"] != rec["step"]:
+    if rec is not None and (not history or history[-1]["step"] != rec["step"]):
         history.append(rec)
     seconds = time.perf_counter() - t0
     with torch.no_grad():  # gather the codes: each rank trained only its own rows
