@@ -171,6 +171,34 @@ def _write(doc: dict, out: Path) -> None:
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
 
 
+def _predict(doc: dict, *, shapes: int = 1000, nodes: int = 10) -> str:
+    """Extrapolate from the measured rows: each of the cluster's slots runs jobs back to back."""
+    rows = {r["row"]: r for r in doc["rows"]}
+    if "serial" not in rows or not ({"cluster-2x1", "ray-2"} & set(rows)):
+        return ""
+    t_job = rows["serial"]["job_seconds_sum"] / rows["serial"]["jobs"]
+    multi = rows.get("cluster-2x1") or rows["ray-2"]
+    o = max(multi["overhead_per_job_s"], 0.0)
+    start = multi.get("ray_start_s", 0.0)
+    cores = doc["machine"]["cores"]
+    jobs = 2 * shapes
+    slots = nodes * cores
+    t = start + jobs / slots * (t_job + o)
+    serial = jobs * t_job
+    return (f"Measured here: {t_job:.1f} s of work per job (serial row: prepare or a {doc['steps']}-step fit of "
+            f"these meshes, under the load above) and {o:.1f} worker-seconds of overhead per job on the "
+            f"simulated 2-node cluster (Ray start {start:.0f} s). {shapes} shapes = {jobs} jobs on {nodes} nodes "
+            f"like this one ({cores} cores each, {slots} one-CPU slots, jobs back to back) ≈ {start:.0f} + "
+            f"{jobs} / {slots} × ({t_job:.1f} + {o:.1f}) s ≈ {t / 60:.0f} min, against {serial / 3600:.1f} h "
+            f"for the serial loop: ≈ {serial / t:.0f}× faster, {60 * jobs / t:.0f} jobs/min. Assumptions: the "
+            "per-job overhead stays what one shared 2-core machine showed (on idle nodes it is mostly the one "
+            "worker start per slot, amortised over ~100 jobs), the output folder is on a shared file system "
+            "fast enough for ~1 MB per job, the job times of a real dataset are as spread as these (the "
+            "teddies take several times the woody: the last jobs leave slots idle, about one job time at the "
+            "end), and no node dies (a dead node's running jobs are retried elsewhere: at most one job time "
+            "per slot lost).")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--shapes", type=int, default=16)
@@ -180,7 +208,13 @@ def main(argv=None) -> int:
     ap.add_argument("--ddp-steps", type=int, default=40)
     ap.add_argument("--ddp-points", type=int, default=500)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "batch"))
+    ap.add_argument("--rewrite", action="store_true", help="only add the prediction to --out's JSON, rewrite the .md")
     args = ap.parse_args(argv)
+    if args.rewrite:
+        doc = json.loads(Path(args.out).with_suffix(".json").read_text())
+        doc["prediction"] = _predict(doc)
+        _write(doc, Path(args.out))
+        return 0
     from neuralatlas.batch import BatchOptions, read_manifest
 
     work = Path(tempfile.mkdtemp(prefix="na-batch-bench-"))
@@ -217,6 +251,7 @@ def main(argv=None) -> int:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     doc["load_average_end"] = os.getloadavg()
+    doc["prediction"] = _predict(doc)
     _write(doc, out)
     return 0
 
