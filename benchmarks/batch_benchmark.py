@@ -145,6 +145,12 @@ def _write(doc: dict, out: Path) -> None:
              "sessions: every time is inflated and noisy).", "",
              f"## {doc['shapes']} shapes × prepare + fit ({doc['steps']} steps, fast preset, evaluation on "
              f"{doc['eval_samples']} samples) = {2 * doc['shapes']} jobs", "",
+             "Every row runs the same 32 jobs with the same fixed step count (no budget), 1 torch thread per job, "
+             "each in an empty output folder; wall s includes starting Ray and its worker processes. Overhead/job "
+             "= (wall × workers − Σ job s) / jobs. Under this load the 2-worker rows also get a larger share of "
+             "the shared CPU (2 of ~17 runnable processes instead of 1), so their speed-up is the share, not "
+             "two idle cores; Σ job s differs between rows for the same reason (the same jobs, slower or faster "
+             "under the others' load).", "",
              "| row | workers | jobs ok | wall s | Σ job s | jobs/min | overhead/job s | Ray start s |",
              "|---|---|---|---|---|---|---|---|"]
     for r in doc["rows"]:
@@ -159,12 +165,15 @@ def _write(doc: dict, out: Path) -> None:
     if ddp:
         lines += ["", f"## One atlas, torchrun --distributed ({ddp[0].get('shapes')}, {ddp[0].get('steps')} steps, "
                       f"{ddp[0].get('points')} points)", "",
+                  "Same shapes, seed, steps and points; only the number of processes differs (gloo, "
+                  "1 thread each). The two losses agree to float32 summation order; train s excludes the "
+                  "process starts and shape reading.", "",
                   "| processes | loss at step 0 | loss at last step | train s | s/step |", "|---|---|---|---|---|"]
         for r in ddp:
             if "error" in r:
                 lines.append(f"| {r['row']} | error: {r['error']} | | | |")
             else:
-                lines.append(f"| {r['processes']} | {r['loss_first']:.6g} | {r['loss_final']:.6g} | "
+                lines.append(f"| {r['processes']} | {r['loss_first']:.8g} | {r['loss_final']:.8g} | "
                              f"{r['train_seconds']} | {r['seconds_per_step']} |")
     if doc.get("prediction"):
         lines += ["", "## What this predicts for 1,000 shapes on 10 nodes", "", doc["prediction"]]
