@@ -105,6 +105,8 @@ def test_killed_worker_is_retried_and_every_result_is_present_once(cluster, data
                 except (OSError, ValueError):
                     continue
                 time.sleep(0.3)  # let it get into the fit
+                if not f.exists():  # it finished meanwhile: wait for the next one
+                    continue
                 try:
                     os.kill(doc["pid"], signal.SIGKILL)
                 except ProcessLookupError:
