@@ -86,3 +86,18 @@ def test_shard_is_a_partition():
     for n, w in [(5, 2), (2, 2), (7, 3)]:
         parts = [shard(n, w, r) for r in range(w)]
         assert sorted(sum(parts, [])) == list(range(n)) and all(parts)
+
+
+def test_cli_distributed_without_torchrun_is_one_line(tmp_path, monkeypatch, capsys):
+    from meshes import write_obj
+    from neuralatlas.cli.main import main
+
+    for k in ("RANK", "WORLD_SIZE"):
+        monkeypatch.delenv(k, raising=False)
+    write_obj(tmp_path / "ball.obj", *sphere(1))
+    assert main(["atlas", str(tmp_path / "ball.obj"), "-o", str(tmp_path / "a.npz"), "--distributed",
+                 "--steps", "1"]) == 2
+    assert capsys.readouterr().err.strip() == ("neuralatlas: error: --distributed needs a torchrun launch: "
+                                               "torchrun --nproc-per-node N $(which neuralatlas) atlas … "
+                                               "--distributed")
+    assert not (tmp_path / "a.npz").exists()
