@@ -95,8 +95,8 @@ def source_layout(surface, *, layout: str = "auto") -> tuple[np.ndarray, str]:
         FUV = np.asarray(surface.FUV, dtype=np.float64)
         if FUV.min() >= -1e-6 and FUV.max() <= 1 + 1e-6:
             return np.clip(FUV, 0, 1), "own"
-        if layout == "own":
-            raise NeuralAtlasError("the source's own UVs leave [0, 1]² (a tiling texture); use another layout")
+        # UVs a little outside the unit square (a wrapping texture): the same layout, scaled into it
+        return fit_unit_square(FUV.reshape(-1, 2)).reshape(FUV.shape), "own"
     elif layout == "own":
         raise NeuralAtlasError("the source mesh has no UVs of its own; use layout 'auto', 'xatlas' or 'disk'")
     if layout in ("auto", "xatlas"):
@@ -162,18 +162,19 @@ def pair_lookup(pair, texture: Optional[np.ndarray] = None, *, checker: int = 16
 
 
 def bake_texture_transfer(pair, *, texture: Optional[np.ndarray] = None, layout: str = "auto", size: int = 1024,
-                          padding: int = 4) -> TexturedMesh:
+                          padding: int = 4, checker: int = 16) -> TexturedMesh:
     """The source mesh (input coordinates and vertex order, plus seam copies) with the target's texture baked in.
 
     ``pair``: a :class:`~neuralatlas.maps.pair.SurfacePair` (or a collection's ``pair(i, j)``);
     ``texture``: (H, W, C) uint8 read with the target's UVs instead of its own image; ``layout``: the
-    source UV layout (:data:`LAYOUTS`); ``size``: texture side in texels; ``padding``: dilation in texels.
+    source UV layout (:data:`LAYOUTS`); ``size``: texture side in texels; ``padding``: dilation in texels;
+    ``checker``: squares of the checkerboard shown for a target without UVs and texture.
     Returns a :class:`TexturedMesh` (``name`` records the layout); write it with
     :func:`~neuralatlas.export.write_textured_mesh`.
     """
     ss = pair.src.surface
     FUV, used = source_layout(ss, layout=layout)
-    img = bake_texture(FUV, pair_lookup(pair, texture), size=size, padding=padding)
+    img = bake_texture(FUV, pair_lookup(pair, texture, checker=checker), size=size, padding=padding)
     V, F, order = input_faces(ss)
     V2, F2, UV2 = split_corners(V, F, FUV[order])
     return TexturedMesh(V2, F2, UV2, img, name=f"texture baked through the map ({used} layout)")

@@ -105,43 +105,25 @@ class SurfacePair:
         faces, bary = locate_uv(ts.F, ts.UV, q, snap=True)
         return faces, bary, q
 
-    def transfer_texture(self, out_dir: str | Path, *, name: str = "transfer", checker: int = 16) -> dict:
-        """Write the source mesh (original coordinates) as OBJ + MTL + PNG carrying the target's texture.
+    def transfer_texture(self, out_dir: str | Path, *, name: str = "transfer", checker: int = 16,
+                         texture: Optional[np.ndarray] = None, size: int = 1024, layout: str = "auto") -> dict:
+        """Write the source mesh (original coordinates) with the target's texture baked through the map.
 
-        With a textured target (its own UVs and image) the target's texture is used; otherwise a
-        checkerboard over the target's domain. Returns the written paths.
+        OBJ + MTL + PNG and a GLB (``out_dir/name.*``). The texture is baked into the source's own UV
+        layout (else xatlas, else its prepared disk; ``layout``) by
+        :func:`neuralatlas.export.bake_texture_transfer`: every texel reads the target's texture (or
+        ``texture``, or a checkerboard of ``checker`` squares over the target's disk when the target
+        has none) with the per-corner UVs of the target face it maps to, so no chart seam smears.
+        Returns the written paths.
         """
-        from ..io.npzfile import atomic_path
+        from ..export import bake_texture_transfer, write_textured_mesh
 
         out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        faces, bary, q = self.target_uv_of_source_vertices()
-        ts = self.tgt.surface
-        img = ts.texture_image() if ts.FUV is not None else None
-        if img is not None:
-            uv = np.einsum("nk,nkd->nd", bary, ts.FUV[faces])
-        else:
-            uv = 0.5 * (q + 1.0)
-            c = (np.indices((512, 512)).sum(0) // (512 // checker)) % 2
-            img = np.where(c[..., None] == 1, np.array([235, 235, 235]), np.array([40, 90, 160])).astype(np.uint8)
-        from PIL import Image
-
-        png = out / f"{name}.png"
-        with atomic_path(png) as tmp:
-            Image.fromarray(img).save(tmp, format="PNG")
-        mtl = out / f"{name}.mtl"
-        with atomic_path(mtl) as tmp:
-            tmp.write_text(f"newmtl transferred\nKa 1 1 1\nKd 1 1 1\nmap_Kd {png.name}\n")
-        V = self.src.surface.to_input_coordinates(self.src.surface.V)
-        F = self.src.surface.F + 1
-        obj = out / f"{name}.obj"
-        with atomic_path(obj) as tmp:
-            with open(tmp, "w") as f:
-                f.write(f"# neuralatlas texture transfer\nmtllib {mtl.name}\nusemtl transferred\n")
-                np.savetxt(f, V, fmt="v %.8g %.8g %.8g")
-                np.savetxt(f, uv, fmt="vt %.8g %.8g")
-                np.savetxt(f, np.repeat(F, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
-        return {"obj": str(obj), "mtl": str(mtl), "png": str(png)}
+        mesh = bake_texture_transfer(self, texture=texture, size=size, layout=layout, checker=checker)
+        files = write_textured_mesh(out / f"{name}.obj", mesh)
+        glb = write_textured_mesh(out / f"{name}.glb", mesh)[0]
+        by = {p.suffix[1:]: str(p) for p in files}
+        return {"obj": by["obj"], "mtl": by["mtl"], "png": by["png"], "glb": str(glb)}
 
     def dense_correspondence(self) -> dict:
         """Every vertex of the source input mesh (kept by cleaning) → target face, barycentrics, xyz."""
