@@ -144,8 +144,13 @@ def _chain_order(V: np.ndarray, ids: np.ndarray) -> np.ndarray:
     return ids[np.asarray(best[1])]
 
 
-def _write_deformed_obj(src_obj: Path, V_new: np.ndarray, out: Path) -> Path:
-    """A copy of the OBJ ``src_obj`` with its ``v`` lines replaced by V_new (same order; UVs and faces kept)."""
+def _write_deformed_obj(src_obj: Path, V_new: np.ndarray, out: Path, texture: str) -> list[Path]:
+    """A copy of the OBJ ``src_obj`` with its ``v`` lines replaced by V_new and a material showing ``texture``.
+
+    The file keeps the input's own ``v``/``vt`` indexing (faces and vertex order identical to
+    ``src_obj``, which a re-export through trimesh would not: it duplicates seam vertices), plus
+    ``mtllib`` and an ``.mtl`` of the same stem whose ``map_Kd`` is ``texture`` (a file name beside it).
+    """
     from .io.npzfile import atomic_path
 
     lines = src_obj.read_text().splitlines()
@@ -157,16 +162,20 @@ def _write_deformed_obj(src_obj: Path, V_new: np.ndarray, out: Path) -> Path:
                 raise NeuralAtlasError(f"{src_obj}: more vertices than expected")
             body.append("v {:.7g} {:.7g} {:.7g}".format(*V_new[k]))
             k += 1
-        elif line.startswith("mtllib") or line.startswith("usemtl"):
-            continue  # the texture travels as <stem>_texture.png next to the file
-        else:
+        elif not line.startswith(("mtllib", "usemtl")):
             body.append(line)
     if k != len(V_new):
         raise NeuralAtlasError(f"{src_obj}: {k} vertices, expected {len(V_new)}")
-    header = "# neuralatlas demo: spot, smoothly deformed (neuralatlas.demo.deformed_copy); same vertex order\n"
+    mtl = out.with_suffix(".mtl")
+    with atomic_path(mtl) as tmp:
+        tmp.write_text(f"newmtl {out.stem}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nmap_Kd {texture}\n")
+    first_f = next((n for n, line in enumerate(body) if line.startswith("f ")), len(body))
+    body.insert(first_f, f"usemtl {out.stem}")
+    header = (f"# neuralatlas demo: spot, smoothly deformed (neuralatlas.demo.deformed_copy); same vertex order\n"
+              f"mtllib {mtl.name}\n")
     with atomic_path(out) as tmp:
         tmp.write_text(header + "\n".join(body) + "\n")
-    return out
+    return [out, mtl]
 
 
 # ----------------------------------------------------------------------------
@@ -222,18 +231,6 @@ def _time_bar(enabled: bool, budget_s: float, desc: str):
 # ----------------------------------------------------------------------------
 # the demo
 # ----------------------------------------------------------------------------
-def _export_glb(obj: Path, out: Path) -> Path:
-    """OBJ (+MTL+PNG) → GLB with the texture embedded (trimesh)."""
-    import trimesh
-
-    from .io.npzfile import atomic_path
-
-    mesh = trimesh.load(obj, force="mesh", process=False)
-    with atomic_path(out) as tmp:
-        mesh.export(tmp, file_type="glb")
-    return out
-
-
 def _ground_truth(pair, V_tgt_input: np.ndarray) -> dict:
     """Error of the map against the known correspondence (vertex i ↦ vertex i), relative to the target's diagonal."""
     c = pair.dense_correspondence()
@@ -248,6 +245,7 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
              command: Optional[str] = None) -> DemoResult:
     """Run the whole demo into ``output`` and write ``output/report.html``; returns a :class:`DemoResult`."""
     from .data import data_path
+    from .export import bake_texture_transfer, write_textured_mesh
     from .geometry.io import read_mesh
     from .io.keypoints import Keypoints
     from .maps import evaluate_map, fit_surface_map, preset
@@ -271,8 +269,8 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
             spot = data_path("spot")
             mesh = read_mesh(spot)
             V2 = deformed_copy(mesh.V, cfg.deformation)
-            tgt = _write_deformed_obj(spot, V2, out / "spot_deformed.obj")
             shutil.copyfile(spot.with_name("spot_texture.png"), out / "spot_deformed_texture.png")
+            tgt = _write_deformed_obj(spot, V2, out / "spot_deformed.obj", "spot_deformed_texture.png")[0]
             ids = farthest_point_indices(mesh.V, cfg.keypoints)
             n_cut = 4
             cut = _chain_order(mesh.V, ids[:n_cut])
@@ -352,14 +350,15 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
 
         # -- transfer -----------------------------------------------------------------
         def transfer():
-            files = pair.transfer_texture(out, name="spot_transferred")
-            glb = _export_glb(Path(files["obj"]), out / "spot_transferred.glb")
+            baked = bake_texture_transfer(pair)
+            files = write_textured_mesh(out / "spot_transferred.obj", baked)
+            glb = write_textured_mesh(out / "spot_transferred.glb", baked)[0]
             gt = _ground_truth(pair, V2)
             pts = pair.transfer(held_kp)
             held_err = [float(np.linalg.norm(np.asarray(p["xyz"]) - V2[i])) for p, i in zip(pts, held)]
-            return files, glb, gt, held_err
+            return baked, files, glb, gt, held_err
 
-        tex_files, glb, gt, held_err = st.run("transfer", transfer)
+        baked, tex_files, glb, gt, held_err = st.run("transfer", transfer)
 
         # -- report --------------------------------------------------------------------
         def report():
@@ -388,7 +387,7 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
             add_neural_surface_map_sections(rep, phi_s, name="spot", baselines=(
                 {"paper preset (same budget)": phi_paper} if phi_paper is not None else None))
             add_neural_parameterization_sections(rep, par, phi=phi_s, name="spot")
-            add_surface_map_pair_sections(rep, pair, name="spot → spot_deformed")
+            add_surface_map_pair_sections(rep, pair, name="spot → spot_deformed", baked=baked)
             return rep.write(out)
 
         report_path = st.run("report", report)

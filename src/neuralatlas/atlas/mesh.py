@@ -116,23 +116,12 @@ def sample_texture(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
 
 
 def write_textured_obj(path: str | Path, mesh: AtlasMesh, texture: np.ndarray) -> dict:
-    """Write ``path`` (.obj) with ``vt`` = the mesh's UVs, plus ``.mtl`` and ``.png`` next to it."""
-    from PIL import Image
+    """Write ``path`` (.obj) with ``vt`` = the mesh's UVs, plus ``.mtl`` and ``.png`` next to it (trimesh's exporter)."""
+    from ..export import TexturedMesh, write_textured_mesh
 
-    path = Path(path)
-    png, mtl = path.with_suffix(".png"), path.with_suffix(".mtl")
-    with atomic_path(png) as tmp:
-        Image.fromarray(np.ascontiguousarray(texture[..., :3])).save(tmp, format="PNG")
-    with atomic_path(mtl) as tmp:
-        tmp.write_text(f"newmtl atlas\nKa 1 1 1\nKd 1 1 1\nmap_Kd {png.name}\n")
-    with atomic_path(path) as tmp:
-        with open(tmp, "w") as f:
-            f.write(f"# neuralatlas surface atlas: {mesh.name}\nmtllib {mtl.name}\nusemtl atlas\n")
-            np.savetxt(f, mesh.V, fmt="v %.8g %.8g %.8g")
-            np.savetxt(f, mesh.UV, fmt="vt %.8g %.8g")
-            FF = mesh.F + 1
-            np.savetxt(f, np.repeat(FF, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
-    return {"obj": str(path), "mtl": str(mtl), "texture": str(png)}
+    files = write_textured_mesh(path, TexturedMesh(mesh.V, mesh.F, np.clip(mesh.UV, 0, 1), texture, name=mesh.name))
+    by = {p.suffix: str(p) for p in files}
+    return {"obj": by[".obj"], "mtl": by[".mtl"], "texture": by[".png"]}
 
 
 def render_density(atlas, path: str | Path, *, resolution: int = 256, texture: Optional[np.ndarray] = None,

@@ -31,17 +31,11 @@ def decimate(V: np.ndarray, F: np.ndarray, faces: int) -> tuple[np.ndarray, np.n
 
 
 def write_textured_obj(path: str | Path, V: np.ndarray, F: np.ndarray, FUV: np.ndarray) -> Path:
-    """OBJ with per-corner ``vt`` (#F, 3, 2) so that the atlas survives a round trip through read_mesh."""
-    from ..io.npzfile import atomic_path
+    """OBJ with per-corner UVs (#F, 3, 2) (seam vertices duplicated, the first #V in order), trimesh's exporter."""
+    from ..export import TexturedMesh, split_corners, write_textured_mesh
 
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        with open(tmp, "w") as f:
-            np.savetxt(f, V, fmt="v %.9g %.9g %.9g")
-            np.savetxt(f, FUV.reshape(-1, 2), fmt="vt %.9g %.9g")
-            t = np.arange(F.shape[0] * 3).reshape(-1, 3) + 1
-            np.savetxt(f, np.stack([F + 1, t], axis=-1).reshape(-1, 6), fmt="f %d/%d %d/%d %d/%d")
-    return path
+    V2, F2, UV2 = split_corners(V, F, FUV)
+    return write_textured_mesh(path, TexturedMesh(V2, F2, UV2))[0]
 
 
 def _rasterize(FUV: np.ndarray, size: int):

@@ -135,27 +135,10 @@ class ImplicitSurface:
 
     def export_obj(self, path: str | Path, *, resolution: int = 128) -> Path:
         """Write the textured marching-cubes mesh as OBJ + MTL + PNG (opens in any viewer)."""
-        from PIL import Image
+        from ..export import export_result
 
-        from ..io.npzfile import atomic_path
-
-        path = Path(path)
-        V, F, FUV = self.mesh(resolution=resolution)
-        png = path.with_suffix(".png")
-        mtl = path.with_suffix(".mtl")
-        tex = self.texture if self.texture is not None else _default_texture()
-        with atomic_path(png) as tmp:
-            Image.fromarray(tex).save(tmp, format="PNG")
-        with atomic_path(mtl) as tmp:
-            tmp.write_text(f"newmtl material0\nKd 1 1 1\nmap_Kd {png.name}\n")
-        with atomic_path(path) as tmp:
-            with open(tmp, "w") as f:
-                f.write(f"# neuralatlas implicit surface export\nmtllib {mtl.name}\nusemtl material0\n")
-                np.savetxt(f, V, fmt="v %.7g %.7g %.7g")
-                np.savetxt(f, FUV.reshape(-1, 2), fmt="vt %.6g %.6g")
-                t = np.arange(F.shape[0] * 3).reshape(-1, 3) + 1
-                np.savetxt(f, np.stack([F + 1, t], axis=-1).reshape(-1, 6), fmt="f %d/%d %d/%d %d/%d")
-        return path
+        return export_result(self, path, resolution=resolution,
+                             texture=None if self.texture is not None else _default_texture())[0]
 
     # -- I/O ---------------------------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:

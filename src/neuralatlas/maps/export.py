@@ -5,8 +5,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.npzfile import atomic_path
-
 __all__ = ["domain_triangulation", "export_mesh", "write_obj"]
 
 
@@ -62,16 +60,10 @@ def export_mesh(phi, *, resolution: int = 256, space: str = "input") -> tuple[np
 
 
 def write_obj(path: str | Path, V: np.ndarray, F: np.ndarray, UV: np.ndarray | None = None) -> Path:
-    """Write an OBJ (with ``vt`` when UV is given), atomically."""
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        with open(tmp, "w") as f:
-            f.write("# neuralatlas export\n")
-            np.savetxt(f, V, fmt="v %.8g %.8g %.8g")
-            if UV is not None:
-                np.savetxt(f, UV, fmt="vt %.8g %.8g")
-                FF = F + 1
-                np.savetxt(f, np.repeat(FF, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
-            else:
-                np.savetxt(f, F + 1, fmt="f %d %d %d")
-    return path
+    """Write an OBJ (with ``vt`` = UV scaled into [0, 1]², aspect kept, when UV is given), atomically.
+
+    A thin wrapper of :func:`neuralatlas.export.write_textured_mesh` (trimesh's exporter).
+    """
+    from ..export import TexturedMesh, fit_unit_square, write_textured_mesh
+
+    return write_textured_mesh(path, TexturedMesh(V, F, None if UV is None else fit_unit_square(UV)))[0]

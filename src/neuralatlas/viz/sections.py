@@ -410,7 +410,8 @@ _PAIR_SHOWN = {"d_iso_median", "d_iso_mean", "d_conf_median", "flipped_fraction"
                "seconds", "iterations", "eval_seconds"}
 
 
-def add_surface_map_pair_sections(rep: Report, pair, *, name: Optional[str] = None, mesh: bool = True) -> Report:
+def add_surface_map_pair_sections(rep: Report, pair, *, name: Optional[str] = None, mesh: bool = True,
+                                  baked=None) -> Report:
     """A keypoint-constrained map f: S → T (:class:`~neuralatlas.maps.pair.SurfacePair`).
 
     Table: ours next to the proxy map (H = R, the best rotation of the disks), held-out errors when
@@ -479,9 +480,19 @@ def add_surface_map_pair_sections(rep: Report, pair, *, name: Optional[str] = No
         kp_t = pair.tgt(torch.as_tensor(pair.Q, dtype=torch.float32)).double().numpy() if len(pair.Q) else None
     tex = _textured_view_arrays(ts)
     if tex is not None:
+        if baked is None:
+            from ..export import bake_texture_transfer
+
+            baked = bake_texture_transfer(pair, size=512)
+        rep.add_mesh(f"3D view: {sname} wearing {tname}'s texture (baked)", ss.from_input_coordinates(baked.V),
+                     baked.F, uv=baked.UV, texture=baked.texture, points=kp_s,
+                     caption="the target's texture baked through the map into the source's UV layout: every texel "
+                             "reads the target face it maps to with that face's own UVs; red: keypoints")
         uv_s = np.einsum("nk,nkd->nd", bary, ts.FUV[faces])  # the target's texture coordinates, per source vertex
-        rep.add_mesh(f"3D view: {sname} wearing {tname}'s texture", ss.V, ss.F, uv=uv_s, texture=tex[3],
-                     points=kp_s, caption="the target's texture pulled back through the map; red: keypoints")
+        rep.add_mesh(f"3D view: {sname} wearing {tname}'s texture (per-vertex lookup)", ss.V, ss.F, uv=uv_s,
+                     texture=tex[3], points=kp_s,
+                     caption="the old transfer for comparison: the target's uv looked up per source vertex and "
+                             "interpolated, which streaks wherever a triangle's corners land in different charts")
         rep.add_mesh(f"3D view: {tname} (target)", tex[0], tex[1], uv=tex[2], texture=tex[3], points=kp_t)
     else:
         disk = (np.array([-1.0, -1.0]), 2.0)
