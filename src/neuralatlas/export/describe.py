@@ -83,16 +83,18 @@ def _provenance(meta: dict) -> dict:
     p = dict(meta.get("provenance") or {})
     for key in ("surface", "src", "tgt"):
         sub = meta.get(key) or {}
-        sp = sub.get("provenance") or (sub.get("surface") or {}).get("provenance")
-        if sp:
-            p.setdefault(f"{key}_input" if key != "surface" else "input", sp.get("input"))
-            p.setdefault("tool_version", sp.get("tool_version"))
+        for sp in (sub.get("provenance") or {}, (sub.get("surface") or {}).get("provenance") or {}):
+            if sp.get("input"):
+                p.setdefault(f"{key}_input" if key != "surface" else "input", sp.get("input"))
+            if sp.get("tool_version"):
+                p.setdefault("tool_version", sp.get("tool_version"))
     if meta.get("map_provenance"):
         p.setdefault("map", meta["map_provenance"])
     for i, sh in enumerate(meta.get("shapes") or []):
         sp = (sh.get("surface") or {}).get("provenance") if isinstance(sh, dict) else None
         if sp:
             p.setdefault("inputs", []).append(sp.get("input"))
+            p.setdefault("tool_version", sp.get("tool_version"))
     return {k: v for k, v in p.items() if v not in (None, "", [], {})}
 
 
