@@ -12,7 +12,7 @@ from neuralatlas.demo import DemoConfig, deformed_copy, demo_preset, demo_text, 
 from neuralatlas.errors import NeuralAtlasError
 
 EXPECTED_FILES = {
-    "spot_deformed.obj", "spot_deformed_texture.png", "keypoints.txt", "heldout.txt",
+    "spot_deformed.obj", "spot_deformed.mtl", "spot_deformed_texture.png", "keypoints.txt", "heldout.txt",
     "spot.prep.npz", "spot_deformed.prep.npz", "spot.map.npz", "spot_deformed.map.npz", "spot.param.npz",
     "spot_to_deformed.pair.npz", "spot_transferred.obj", "spot_transferred.mtl", "spot_transferred.png",
     "spot_transferred.glb", "report.html",
@@ -98,7 +98,9 @@ def test_demo_second_shape_keeps_vertex_order_uvs_and_texture():
     b = read_mesh(res.output / "spot_deformed.obj")
     np.testing.assert_array_equal(a.F, b.F)
     np.testing.assert_allclose(b.V, deformed_copy(a.V, cfg.deformation), atol=1e-5 * np.ptp(a.V))
-    assert b.texture is not None  # found as spot_deformed_texture.png next to it
+    assert b.texture is not None  # through its mtllib (spot_deformed.mtl → spot_deformed_texture.png)
+    assert "mtllib spot_deformed.mtl" in (res.output / "spot_deformed.obj").read_text()
+    assert "map_Kd spot_deformed_texture.png" in (res.output / "spot_deformed.mtl").read_text()
     kp = np.loadtxt(res.output / "keypoints.txt", dtype=int)
     held = np.loadtxt(res.output / "heldout.txt", dtype=int)
     assert len(kp) == cfg.keypoints - cfg.heldout and len(held) == cfg.heldout
@@ -120,3 +122,8 @@ def test_demo_exports_open_in_other_tools():
     img = glb.visual.material.baseColorTexture
     assert img is not None and img.size[0] > 16
     assert glb.visual.uv is not None and len(glb.visual.uv) == len(glb.vertices)
+    # the baked transfer lives in spot's own UV layout: no face jumps across the texture sheet
+    m = trimesh.load(out / "spot_transferred.obj", force="mesh", process=False)
+    t = np.asarray(m.visual.uv)[m.faces]
+    edge = np.max([np.linalg.norm(t[:, i] - t[:, (i + 1) % 3], axis=1) for i in range(3)], axis=0)
+    assert len(m.faces) == 5856 and int((edge > 0.3).sum()) == 0

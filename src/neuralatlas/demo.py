@@ -231,6 +231,16 @@ def _time_bar(enabled: bool, budget_s: float, desc: str):
 # ----------------------------------------------------------------------------
 # the demo
 # ----------------------------------------------------------------------------
+def _proxy_pair(pair):
+    """The baseline of the map tables: the same pair with H = its rotation R alone (h = identity)."""
+    from .maps.pair import SurfacePair
+    from .maps.planar import PlanarMapConfig, ResidualPlanarMap
+    from .maps.surface_to_surface import CompositeMap
+
+    h = ResidualPlanarMap(PlanarMapConfig(**pair.H.h.config())) if hasattr(pair.H.h, "config") else ResidualPlanarMap()
+    return SurfacePair(pair.src, pair.tgt, CompositeMap(h, pair.H.R.cpu().double().numpy()), pair.P, pair.Q, {})
+
+
 def _ground_truth(pair, V_tgt_input: np.ndarray) -> dict:
     """Error of the map against the known correspondence (vertex i ↦ vertex i), relative to the target's diagonal."""
     c = pair.dense_correspondence()
@@ -365,15 +375,30 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
             rep = Report("neuralatlas demo: spot → a deformed spot", command=command or "neuralatlas demo",
                          parameters={k: v for k, v in asdict(cfg).items() if v is not None})
             diag2 = float(np.linalg.norm(V2.max(0) - V2.min(0)))
+            from .viz.sections import _png_via_file
+            from .viz.transfer import render_texture_transfer
+
+            rep.add_image(None, _png_via_file(render_texture_transfer, pair, baked, per_vertex=False,
+                                              size=(1500, 600), title="spot wearing the deformed spot's texture, "
+                                              "carried back through the map (left); the deformed spot (right)"),
+                          caption="`spot_transferred.obj` / `.glb`: the texture baked through the map into spot's own "
+                                  "UV layout")
             rep.add_section("Overview", (
-                "The embedded **spot** mesh is prepared (cut through 4 keypoints, mapped onto the disk), "
-                "overfit by a neural surface map φ, given a low-distortion neural parameterisation, and mapped "
-                "onto a smoothly deformed copy of itself (generated at run time, same vertex order) under "
-                f"{len(constraints)} keypoint constraints; {len(held)} more keypoints are held out. The copy's "
-                "texture is then carried back through the map. Since the vertex order is shared, the true "
-                "correspondence is known."))
+                f"{cfg.keypoints} keypoints are picked on the embedded **spot** mesh: {len(cut)} to cut through, "
+                f"{len(constraints) - len(cut)} more constraints, {len(held)} held out. Spot is prepared (cut "
+                f"through the {len(cut)}, mapped onto the disk), overfit by a neural surface map φ, given a "
+                "low-distortion neural parameterisation, and mapped onto a smoothly deformed copy of itself "
+                f"(generated at run time, same vertex order) under the {len(constraints)} constraint keypoints; "
+                "the copy's texture is then baked back through the map. Since the vertex order is shared, the "
+                "true correspondence is known."))
             rows = {"ours": {"mean": gt["mean"], "median": gt["median"], "p95": gt["p95"], "max": gt["max"],
                              "held-out keypoints (mean)": float(np.mean(held_err)) / diag2 if held_err else None}}
+            proxy = _proxy_pair(pair)
+            gp = _ground_truth(proxy, V2)
+            held_p = [float(np.linalg.norm(np.asarray(p["xyz"]) - V2[i])) for p, i in zip(proxy.transfer(held_kp), held)]
+            rows["proxy (H = rotation)"] = {"mean": gp["mean"], "median": gp["median"], "p95": gp["p95"],
+                                            "max": gp["max"], "held-out keypoints (mean)":
+                                            float(np.mean(held_p)) / diag2 if held_p else None}
             rep.add_table("error against the true correspondence", rows,
                           note=f"distance between f(vᵢ) and the deformed vᵢ over all {gt['vertices']} vertices, "
                                "relative to the target's bounding-box diagonal.")

@@ -114,8 +114,6 @@ def describe(path: str | Path) -> dict:
     "description"}]}``; for a folder (a collection output) also ``"members"`` (every file in it, with
     the kind of each neuralatlas file). Raises :class:`~neuralatlas.errors.FormatError` for anything else.
     """
-    from .. import __version__  # noqa: F401  (the reader's version is not the writer's)
-
     path = Path(path)
     if path.is_dir():
         from ..maps.collection import FILE_NAME

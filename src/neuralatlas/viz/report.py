@@ -23,20 +23,17 @@ import base64
 import datetime as _dt
 import html
 import io
-import itertools
 import json
 import logging
 import math
 import os
 import re
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..errors import NeuralAtlasError
 from ..io.npzfile import atomic_path
 
 __all__ = ["Report", "ReportError", "REPORT_FILENAME", "png_bytes"]
@@ -51,8 +48,7 @@ _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 MAX_MESH_VERTICES = 400_000
 
 
-class ReportError(NeuralAtlasError):
-    """Bad input to a report: an empty table, a file that is not a PNG, a mesh of the wrong shape."""
+from .scene import ReportError  # noqa: E402  (defined with the 3D views, which raise it too)
 
 
 @dataclass(frozen=True)
@@ -190,208 +186,8 @@ def _table_rows(rows: Any) -> tuple[list[str] | None, list[str], list[list[Any]]
 # ----------------------------------------------------------------------------
 # the 3D viewer (vtk.js) and scenes
 # ----------------------------------------------------------------------------
-_VTK_ID = re.compile(r'(?<=["{])([0-9a-f]{16})(?=[-"}])')  # "0000562a...", ${0000562a...-dataset}
-_SCENE_COUNTER = itertools.count(1)
-_SYNC_CONTEXT = re.compile(r"(\w+)=(\w+)\.getSynchronizerContext\(\),(\w+)=\2\.decorate\((\w+)\)")
-_FAVICON = re.compile(r"https://kitware\.github\.io/vtk-js/icon/favicon-\$\{\w+\}x\$\{\w+\}\.png")
 
-
-def _viewer_script() -> str:
-    """The JavaScript of vtk.js' OfflineLocalView, as shipped by trame-vtk, made network-free.
-
-    The bundle would add favicon links to kitware.github.io to the page; they
-    are replaced by an empty ``data:`` URL.
-    """
-    from trame_vtk.tools.vtksz2html import HTML_VIEWER_PATH
-
-    page = Path(HTML_VIEWER_PATH).read_text(encoding="utf-8")
-    start = page.find('<script type="module">')
-    if start < 0:
-        raise ReportError(f"{HTML_VIEWER_PATH}: unexpected viewer layout (no module script)")
-    start += len('<script type="module">')
-    end = page.rfind("</script>")
-    js = page[start:end]
-    js = _FAVICON.sub("data:,", js)
-    # One synchroniser context per view: the bundle uses a single default context for every
-    # load, so two views on one page would share object ids and array fetchers.
-    js, n = _SYNC_CONTEXT.subn(r"\1=\2.getSynchronizerContext(window.__naContext()),\3=\2.decorate(\4,window.__naContextName)",
-                               js)
-    if n != 1:
-        logger.warning("unexpected vtk.js viewer bundle: several 3D views on one page may interfere")
-    if "kitware.github.io/vtk-js/icon" in js:
-        raise ReportError("the vtk.js viewer still links to a remote favicon; refusing to embed it")
-    # The bundle ends with a call to window.loadDataSet and a fallback that shows a file-drop
-    # box on <body> when nothing was loaded; the report's own loader runs first.
-    return js.replace("</script", "<\\/script")
-
-
-def _colors_from_scalars(values: np.ndarray, cmap: str, clim: tuple[float, float] | None,
-                         log: bool) -> tuple[np.ndarray, tuple[float, float]]:
-    from matplotlib import colormaps, colors
-
-    v = np.asarray(values, dtype=np.float64)
-    finite = v[np.isfinite(v)]
-    if clim is None:
-        if finite.size == 0:
-            clim = (0.0, 1.0)
-        else:
-            lo, hi = float(np.quantile(finite, 0.01)), float(np.quantile(finite, 0.99))
-            if log:
-                lo = max(lo, 1e-12)
-                hi = max(hi, lo * 10)
-            elif hi <= lo:
-                hi = lo + 1.0
-            clim = (lo, hi)
-    norm = colors.LogNorm(*clim) if log else colors.Normalize(*clim)
-    rgb = colormaps[cmap](norm(np.nan_to_num(v, nan=clim[0], posinf=clim[1], neginf=clim[0])))[:, :3]
-    rgb[~np.isfinite(v)] = 0.6
-    return (np.clip(rgb, 0, 1) * 255).astype(np.uint8), clim
-
-
-def _midpoint_subdivide(V: np.ndarray, F: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One 1-to-4 midpoint subdivision of (V (N, 3), F (M, 3)) carrying a per-vertex attribute A (N, k)."""
-    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    uniq, inv = np.unique(E, axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
-    mid = len(V) + inv.reshape(3, -1).T  # (M, 3): midpoints of edges 01, 12, 20
-    V2 = np.concatenate([V, 0.5 * (V[uniq[:, 0]] + V[uniq[:, 1]])])
-    A2 = np.concatenate([A, 0.5 * (A[uniq[:, 0]] + A[uniq[:, 1]])])
-    a, b, c = F[:, 0], F[:, 1], F[:, 2]
-    ab, bc, ca = mid[:, 0], mid[:, 1], mid[:, 2]
-    F2 = np.concatenate([np.c_[a, ab, ca], np.c_[ab, b, bc], np.c_[ca, bc, c], np.c_[ab, bc, ca]])
-    return V2, F2, A2
-
-
-def _sample_texture(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear colours (N, 3) uint8 of an (H, W, 3|4) image at uv (N, 2) in [0, 1] (v = 0 at the bottom row)."""
-    img = np.asarray(texture)[..., :3].astype(np.float64)
-    if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=2)
-    h, w = img.shape[:2]
-    x = np.clip(uv[:, 0], 0, 1) * (w - 1)
-    y = (1 - np.clip(uv[:, 1], 0, 1)) * (h - 1)
-    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
-    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
-    bot = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
-    return np.clip(top * (1 - fy) + bot * fy + 0.5, 0, 255).astype(np.uint8)
-
-
-def _frame_camera(pl, V: np.ndarray, F: np.ndarray) -> None:
-    """The raised 3/4 front view of the PNG previews (Y up unless the shape is clearly Z up)."""
-    try:
-        from .preview import _cameras
-
-        _, position, focal, up = _cameras(V, F, np.zeros((0, 2), dtype=np.int64), 640 / 480)[0]
-        cam = pl.camera
-        cam.focal_point, cam.position, cam.up = tuple(focal), tuple(position), tuple(up)
-        pl.reset_camera()  # keeps the direction, fits the bounding sphere (the page's aspect is not known)
-        cam.zoom(1.4)
-    except Exception:  # pragma: no cover - a degenerate mesh: fall back to pyvista's default view
-        pl.view_isometric()
-        pl.reset_camera()
-
-
-def _scene_zip(V: np.ndarray, F: np.ndarray, *, scalars: np.ndarray | None, uv: np.ndarray | None,
-               texture: np.ndarray | None, rgb: np.ndarray | None, cmap: str, clim, log: bool,
-               points: np.ndarray | None, lines: np.ndarray | None, background,
-               static: bool = False) -> tuple[bytes, dict]:
-    """A vtk.js synchronisable scene (the ``.vtksz`` zip) of one mesh, serialised with trame-vtk.
-
-    ``static=True``: a PNG screenshot of the same scene instead (when trame-vtk is missing).
-    """
-    import pyvista as pv
-
-    from .preview import _prefer_egl_without_display
-
-    info: dict = {}
-    V = np.asarray(V, dtype=np.float32)  # half the bytes of float64; plenty for a view
-    mesh = pv.PolyData(V, np.c_[np.full(F.shape[0], 3), F].ravel())
-    kwargs: dict = dict(smooth_shading=True, ambient=0.2, diffuse=0.85, specular=0.1)
-    if rgb is not None:
-        if len(rgb) == len(V):
-            mesh.point_data["rgb"] = rgb
-        else:
-            mesh.cell_data["rgb"] = rgb
-        kwargs.update(scalars="rgb", rgb=True)
-    elif scalars is not None:
-        cols, clim = _colors_from_scalars(scalars, cmap, clim, log)
-        info["clim"] = clim
-        if len(scalars) == len(V):
-            mesh.point_data["rgb"] = cols
-        else:
-            mesh.cell_data["rgb"] = cols
-        kwargs.update(scalars="rgb", rgb=True)
-    elif uv is not None and texture is not None:
-        # vtk.js' offline viewer mis-frames textured actors; bake the texture into vertex colours
-        # on a finer copy of the mesh instead (the view only needs to look right).
-        V2, F2, uv2 = V, F, np.asarray(uv, dtype=np.float64)
-        while len(F2) < 20_000:
-            V2, F2, uv2 = _midpoint_subdivide(V2, F2, uv2)
-        mesh = pv.PolyData(V2.astype(np.float32), np.c_[np.full(F2.shape[0], 3), F2].ravel())
-        mesh.point_data["rgb"] = _sample_texture(texture, uv2)
-        kwargs.update(scalars="rgb", rgb=True)
-    else:
-        kwargs.update(color=(0.82, 0.84, 0.88))
-    with _prefer_egl_without_display():
-        pl = pv.Plotter(off_screen=True, window_size=(640, 480))
-    try:
-        pl.set_background(background)
-        pl.add_mesh(mesh, **kwargs)
-        diag = float(np.linalg.norm(V.max(0) - V.min(0))) or 1.0
-        if lines is not None and len(lines):
-            used = np.unique(lines)
-            cells = np.c_[np.full(len(lines), 2), np.searchsorted(used, lines)].ravel()
-            pl.add_mesh(pv.PolyData(V[used], lines=cells), color=(0.86, 0.08, 0.08), line_width=3,
-                        lighting=False)
-        if points is not None and len(points):
-            pl.add_mesh(pv.PolyData(np.asarray(points, dtype=np.float64)).glyph(
-                geom=pv.Sphere(radius=0.015 * diag, theta_resolution=12, phi_resolution=12),
-                scale=False, orient=False), color=(0.85, 0.1, 0.1))
-        _frame_camera(pl, V, F)
-        pl.render()
-        if static:
-            return png_bytes(np.asarray(pl.screenshot(return_img=True))), info
-        from trame_vtk.modules.vtk.serializers import (
-            SynchronizationContext,
-            extract_array_hash,
-            initialize_serializers,
-            reference_id,
-            serialize,
-        )
-
-        initialize_serializers()
-        ctx = SynchronizationContext()
-        rw = pl.render_window
-        rid = reference_id(rw)
-        scene = serialize(None, rw, rid, ctx, 1)
-        cam = pl.renderer.GetActiveCamera()
-        scene["extra"] = {"vtkRefId": rid, "centerOfRotation": cam.GetFocalPoint(), "camera": reference_id(cam)}
-        hashes = {}
-        for entry in extract_array_hash(scene):
-            h = entry.get("hash")
-            hashes[h] = dict(**entry, content=ctx.get_cached_data_array(h, False))
-        # vtk.js keeps some per-id state across views (a camera is set only once per id), and the
-        # ids are VTK object addresses, which repeat from one plotter to the next: make them unique.
-        prefix = f"na{next(_SCENE_COUNTER)}_"
-        scene_json = _VTK_ID.sub(lambda m: prefix + m.group(1), json.dumps(scene))
-        doc = '{"hashes": ' + json.dumps(hashes) + ', "scene": ' + scene_json + "}"
-    finally:
-        pl.close()
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w") as z:
-        z.writestr("index.json", doc, compress_type=zipfile.ZIP_DEFLATED)
-    return buf.getvalue(), info
-
-
-def _have_vtkjs() -> bool:
-    try:
-        import trame_vtk.modules.vtk.serializers  # noqa: F401
-        from trame_vtk.tools.vtksz2html import HTML_VIEWER_PATH
-    except ImportError:
-        return False
-    return Path(HTML_VIEWER_PATH).is_file()
+from .scene import _have_vtkjs, _scene_zip, _viewer_script  # noqa: E402  (the 3D views live in .scene)
 
 
 # ----------------------------------------------------------------------------
@@ -549,21 +345,25 @@ class Report:
         static = not _have_vtkjs()
         data, info = _scene_zip(V, F, scalars=scalars, uv=uv, texture=texture, rgb=rgb, cmap=cmap, clim=clim,
                                 log=log, points=points, lines=lines, background=(0.97, 0.97, 0.98), static=static)
+        bar = ""
         if "clim" in info:
             lo, hi = info["clim"]
             notes.append(f"colour: {_esc(scalar_label or 'value')} from {_esc(_format_value(lo))} to "
                          f"{_esc(_format_value(hi))} ({_esc(cmap)}{', log scale' if log else ''})")
+            from .scene import _colorbar_html
+
+            bar = _colorbar_html(cmap, float(lo), float(hi), log=log, label=scalar_label or "value")
         if static:
             logger.warning("trame-vtk is not installed: the 3D view %r is a static picture", heading)
             notes.append("static picture: install trame-vtk for an interactive view")
             out = (f'<figure><img alt="{_esc(heading or "3D view")}" src="data:image/png;base64,'
-                   f'{base64.b64encode(data).decode()}"><figcaption>{" · ".join(notes)}</figcaption></figure>')
+                   f'{base64.b64encode(data).decode()}">{bar}<figcaption>{" · ".join(notes)}</figcaption></figure>')
             self._blocks.append(_Block("image", heading, out))
             return self
         k = len(self._scenes)
         self._scenes.append(base64.b64encode(data).decode())
         out = (f'<figure class="view3d"><div class="na-3d" id="{bid}" data-scene="{k}" style="height:{int(height)}px">'
-               f"</div><figcaption>{' · '.join(notes + ['drag to rotate, scroll to zoom, shift-drag to pan'])}"
+               f"</div>{bar}<figcaption>{' · '.join(notes + ['drag to rotate, scroll to zoom, shift-drag to pan'])}"
                "</figcaption></figure>")
         self._blocks.append(_Block("mesh", heading, out))
         return self

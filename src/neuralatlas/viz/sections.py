@@ -35,7 +35,7 @@ SECTION_WRITERS: dict[str, str] = {
     "prepared_surface": "neuralatlas.viz.sections:add_prepared_surface_sections",
     "neural_surface_map": "neuralatlas.viz.sections:add_neural_surface_map_sections",
     "neural_parameterization": "neuralatlas.viz.sections:add_neural_parameterization_sections",
-    "surface_map_pair": "neuralatlas.viz.sections:add_surface_map_pair_sections",
+    "surface_map_pair": "neuralatlas.viz.pair_sections:add_surface_map_pair_sections",
     "surface_collection": "neuralatlas.maps.collection:add_surface_collection_sections",
     "implicit_surface": "neuralatlas.implicit.report:add_implicit_surface_sections",
     "surface_atlas": "neuralatlas.atlas.report:add_surface_atlas_sections",
@@ -378,9 +378,16 @@ def add_neural_parameterization_sections(rep: Report, par, *, phi=None, surface=
     ours = _face_sym_dirichlet(surf.V, surf.F, par.UV)
     base = _face_sym_dirichlet(surf.V, surf.F, surf.UV)
     a = _face_areas(surf.V, surf.F)
+    series = {"ours (h)": ours}
+    if isinstance(m.get("slim_free"), dict) and m["slim_free"].get("iterations"):
+        from ..maps.parametrize import slim_free_boundary   # the table's baseline, recomputed (deterministic)
+
+        slim = slim_free_boundary(surf.V, surf.F, surf.UV, iterations=int(m["slim_free"]["iterations"]))
+        series["SLIM, free boundary"] = _face_sym_dirichlet(surf.V, surf.F, slim)
+    series["input (SLIM, circle)"] = base
     rep.add_figure("distortion histogram", _histogram_figure(
-        {"ours (h)": ours, "input (SLIM, circle)": base}, "symmetric Dirichlet per triangle (log)",
-        "per-triangle distortion", log_x=True, weights={"ours (h)": a, "input (SLIM, circle)": a}, ref=4.0))
+        series, "symmetric Dirichlet per triangle (log)", "per-triangle distortion", log_x=True,
+        weights={k: a for k in series}, ref=4.0))
     if mesh:
         rep.add_mesh("3D view: distortion of h per triangle", surf.V, surf.F, scalars=ours, log=True,
                      scalar_label="symmetric Dirichlet", cmap="viridis", lines=surf.seam)
@@ -390,113 +397,10 @@ def add_neural_parameterization_sections(rep: Report, par, *, phi=None, surface=
 # ----------------------------------------------------------------------------
 # surface-to-surface map
 # ----------------------------------------------------------------------------
-def _pl_map_distortion(Vs: np.ndarray, Vt: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Symmetric Dirichlet per triangle of the PL map sending Vs[i] → Vt[i] on the triangles F, (M,)."""
-    from ..geometry.distortion import triangle_frames
-
-    Es, Et = triangle_frames(Vs, F), triangle_frames(Vt, F)
-    det = np.linalg.det(Es)
-    ok = np.abs(det) > 1e-14
-    J = np.full((len(F), 2, 2), np.nan)
-    J[ok] = Et[ok] @ np.linalg.inv(Es[ok])
-    s = np.linalg.svd(J[ok], compute_uv=False)
-    out = np.full(len(F), np.nan)
-    with np.errstate(divide="ignore"):
-        out[ok] = (s ** 2).sum(1) + (1.0 / np.maximum(s, 1e-12) ** 2).sum(1)
-    return out
 
 
-_PAIR_SHOWN = {"d_iso_median", "d_iso_mean", "d_conf_median", "flipped_fraction", "keypoint_error_rel", "coverage",
-               "seconds", "iterations", "eval_seconds"}
+def add_surface_map_pair_sections(rep: Report, pair, **kw) -> Report:
+    """Sections of a surface-to-surface map (:func:`neuralatlas.viz.pair_sections.add_surface_map_pair_sections`)."""
+    from .pair_sections import add_surface_map_pair_sections as add
 
-
-def add_surface_map_pair_sections(rep: Report, pair, *, name: Optional[str] = None, mesh: bool = True,
-                                  baked=None) -> Report:
-    """A keypoint-constrained map f: S → T (:class:`~neuralatlas.maps.pair.SurfacePair`).
-
-    Table: ours next to the proxy map (H = R, the best rotation of the disks), held-out errors when
-    measured; the checkerboard carried through the map with numbered keypoints; loss over time;
-    the distortion histogram of the map measured on the source mesh; 3D views of the source wearing
-    the target's texture (or checkerboard) and of the target with its keypoints.
-    """
-    import torch
-
-    from ..maps.analytic import AnalyticSurface
-    from .maps import render_pair
-
-    meta = pair.meta or {}
-    m = meta.get("metrics", {})
-    cfg = meta.get("config", {})
-    sname = _name_of(pair.src.meta or {}, "source")
-    analytic = isinstance(pair.tgt, AnalyticSurface)
-    tname = getattr(pair.tgt, "name", "target") if analytic else _name_of(pair.tgt.meta or {}, "target")
-    name = name or f"{sname} → {tname}"
-    kp = meta.get("keypoints", {})
-    rep.add_section(f"Surface-to-surface map: {name}",
-                    f"f = ψ ∘ H ∘ φ⁻¹ with H: Ω → Ω optimised for low {cfg.get('energy', 'iso')} distortion "
-                    f"({cfg.get('name', '?')} preset, {m.get('iterations', '?')} iterations in {m.get('seconds', '?')} s) "
-                    f"under {kp.get('constraints', 0)} keypoint constraints ({kp.get('landmarks', 0)} on the cut).")
-
-    def row(r):
-        out = {"D_iso median": r.get("d_iso_median"), "D_iso mean": r.get("d_iso_mean"),
-               "D_conf median": r.get("d_conf_median"), "flipped %": None if r.get("flipped_fraction") is None
-               else 100 * r["flipped_fraction"], "keypoint error": r.get("keypoint_error_rel"),
-               "coverage": r.get("coverage")}
-        if isinstance(r.get("fitted"), dict):
-            out["D_iso mean through the fitted maps"] = r["fitted"].get("d_iso_mean")
-        for k, v in r.items():  # the other scalar figures (held-out errors, outside/singular fractions, ...)
-            if (k not in _PAIR_SHOWN and not isinstance(v, (dict, list, bool)) and isinstance(v, (int, float))):
-                out[k.replace("_", " ")] = v
-        return out
-
-    rows = {"ours": row(m)}
-    if "proxy" in m:
-        rows["proxy (H = rotation)"] = row(m["proxy"])
-    rep.add_table("map quality", rows, note="distortion of the delivered map (exact mesh Jacobians) over samples of the source "
-                                            "surface, uniform by area (4 = isometry); flipped: samples "
-                                            "where H folds; errors relative to the target's bounding-box diagonal; "
-                                            "coverage: fraction of the target disk reached.")
-    rep.add_image("checkerboard carried by the map, keypoints numbered", _png_via_file(render_pair, pair))
-    hist = meta.get("history") or []
-    if hist:
-        keys = [(k, k) for k in hist[0] if k not in ("step", "seconds") and isinstance(hist[0][k], (int, float))]
-        fig = _history_figure(hist, keys, "optimisation of H")
-        if fig is not None:
-            rep.add_figure("loss over time", fig)
-    if analytic:
-        return rep
-    ss, ts = pair.src.surface, pair.tgt.surface
-    faces, bary, q = pair.target_uv_of_source_vertices()
-    Vt_of_s = np.einsum("nk,nkd->nd", bary, ts.V[ts.F[faces]])
-    d = _pl_map_distortion(ss.V, Vt_of_s, ss.F)
-    rep.add_figure("distortion histogram", _histogram_figure(
-        {"f on the source mesh": d}, "symmetric Dirichlet per source triangle (log)",
-        "distortion of the map (measured on the mesh)", log_x=True, weights={"f on the source mesh": _face_areas(ss.V, ss.F)},
-        ref=4.0))
-    if not mesh:
-        return rep
-    with torch.no_grad():
-        kp_s = pair.src(torch.as_tensor(pair.P, dtype=torch.float32)).double().numpy() if len(pair.P) else None
-        kp_t = pair.tgt(torch.as_tensor(pair.Q, dtype=torch.float32)).double().numpy() if len(pair.Q) else None
-    tex = _textured_view_arrays(ts)
-    if tex is not None:
-        if baked is None:
-            from ..export import bake_texture_transfer
-
-            baked = bake_texture_transfer(pair, size=512)
-        rep.add_mesh(f"3D view: {sname} wearing {tname}'s texture (baked)", ss.from_input_coordinates(baked.V),
-                     baked.F, uv=baked.UV, texture=baked.texture, points=kp_s,
-                     caption="the target's texture baked through the map into the source's UV layout: every texel "
-                             "reads the target face it maps to with that face's own UVs; red: keypoints")
-        uv_s = np.einsum("nk,nkd->nd", bary, ts.FUV[faces])  # the target's texture coordinates, per source vertex
-        rep.add_mesh(f"3D view: {sname} wearing {tname}'s texture (per-vertex lookup)", ss.V, ss.F, uv=uv_s,
-                     texture=tex[3], points=kp_s,
-                     caption="the old transfer for comparison: the target's uv looked up per source vertex and "
-                             "interpolated, which streaks wherever a triangle's corners land in different charts")
-        rep.add_mesh(f"3D view: {tname} (target)", tex[0], tex[1], uv=tex[2], texture=tex[3], points=kp_t)
-    else:
-        disk = (np.array([-1.0, -1.0]), 2.0)
-        _checker_view(rep, f"3D view: {sname} wearing the target's checkerboard", ss.V, ss.F, q, frame=disk,
-                      points=kp_s, caption="the checkerboard of the target's disk pulled back through the map; red: keypoints")
-        _checker_view(rep, f"3D view: {tname} (target)", ts.V, ts.F, ts.UV, frame=disk, points=kp_t)
-    return rep
+    return add(rep, pair, **kw)
