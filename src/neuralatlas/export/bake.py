@@ -143,8 +143,10 @@ def pair_lookup(pair, texture: Optional[np.ndarray] = None, *, checker: int = 16
 
     if isinstance(pair.tgt, AnalyticSurface):
         raise NeuralAtlasError("texture transfer needs a mesh target")
+    from .mesh import _image
+
     ss, ts = pair.src.surface, pair.tgt.surface
-    img = texture if texture is not None else ts.texture_image()
+    img = _image(texture) if texture is not None else ts.texture_image()
     FUVt = ts.FUV if ts.FUV is not None and img is not None else None
     if FUVt is None:
         FUVt = (0.5 * (ts.UV + 1.0))[ts.F]
@@ -166,7 +168,7 @@ def bake_texture_transfer(pair, *, texture: Optional[np.ndarray] = None, layout:
     """The source mesh (input coordinates and vertex order, plus seam copies) with the target's texture baked in.
 
     ``pair``: a :class:`~neuralatlas.maps.pair.SurfacePair` (or a collection's ``pair(i, j)``);
-    ``texture``: (H, W, C) uint8 read with the target's UVs instead of its own image; ``layout``: the
+    ``texture``: (H, W, C) uint8 or an image file, read with the target's UVs instead of its own image; ``layout``: the
     source UV layout (:data:`LAYOUTS`); ``size``: texture side in texels; ``padding``: dilation in texels;
     ``checker``: squares of the checkerboard shown for a target without UVs and texture.
     Returns a :class:`TexturedMesh` (``name`` records the layout); write it with
