@@ -183,7 +183,7 @@ def write_textured_mesh(path: str | Path, mesh: TexturedMesh) -> list[Path]:
     if suffix == ".obj":
         has_tex = mesh.UV is not None and mesh.texture is not None
         text, files = obj.export_obj(tm, include_normals=False, include_color=False, include_texture=mesh.UV is not None,
-                                     return_texture=True, mtl_name=f"{stem}.mtl" if has_tex else None,
+                                     return_texture=True, mtl_name=f"{stem}.mtl" if has_tex else None, digits=10,
                                      header=f"neuralatlas export{': ' + mesh.name if mesh.name else ''}")
         if has_tex:
             for fname, data in files.items():
