@@ -46,5 +46,5 @@ def flat_results(tmp_path_factory):
     obj = write_obj(d / "flat.obj", V * 3.0 + 1.0, F)
     surf = na.prepare(obj)
     phi = fit_surface_map(surf, preset("fast", steps=20), seed=0)
-    par = parametrize(phi, ParametrizeConfig(steps=120, batch_size=1024), slim_iterations=5)
+    par = parametrize(phi, ParametrizeConfig(steps=40, batch_size=1024), slim_iterations=5)
     return {"V": V * 3.0 + 1.0, "F": F, "obj": obj, "surface": surf, "phi": phi, "par": par, "dir": d}

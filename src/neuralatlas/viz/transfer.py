@@ -43,7 +43,7 @@ def render_texture_transfer(pair, baked, path: str | Path, *, per_vertex: bool =
         mesh.active_texture_coordinates = np.asarray(UV, dtype=np.float64)
         pl.add_mesh(mesh, texture=pv.numpy_to_texture(np.ascontiguousarray(img[..., :3])), smooth_shading=False)
         pl.add_text(label, font_size=11, position="upper_left", color="black")
-        pl.view_vector((0.9, 0.35, 1.0), viewup=(0.0, 1.0, 0.0))  # the same direction in every panel (y up, OBJ)
+        pl.view_vector((1.0, 0.35, -0.8), viewup=(0.0, 1.0, 0.0))  # one direction in every panel (y up, OBJ)
 
     w, h = size
     w = int(w * len(panels) / 3)
