@@ -127,3 +127,36 @@ def test_demo_exports_open_in_other_tools():
     t = np.asarray(m.visual.uv)[m.faces]
     edge = np.max([np.linalg.norm(t[:, i] - t[:, (i + 1) % 3], axis=1) for i in range(3)], axis=0)
     assert len(m.faces) == 5856 and int((edge > 0.3).sum()) == 0
+
+
+@pytest.mark.slow
+def test_demo_baked_colours_match_the_map_at_random_points():
+    """The bake adds (almost) nothing to the map's own error: at 20k random source points the baked texture
+    equals the target texture read at the map's image of the point, and is as close to the truth."""
+    import trimesh
+    from PIL import Image
+
+    from neuralatlas.data import data_path
+    from neuralatlas.export import sample_image
+    from neuralatlas.export.bake import pair_lookup
+    from neuralatlas.geometry.io import read_mesh
+    from neuralatlas.maps.pair import SurfacePair
+
+    res, _ = demo_run()
+    pair = SurfacePair.load(res.output / "spot_to_deformed.pair.npz")
+    ss = pair.src.surface
+    m = trimesh.load(res.output / "spot_transferred.obj", force="mesh", process=False)
+    img = np.asarray(Image.open(res.output / "spot_transferred.png").convert("RGB"))
+    order = np.argsort(ss.fmap, kind="stable")                # OBJ face k is cut face order[k]
+    row = np.empty_like(order)
+    row[order] = np.arange(order.size)
+    s = ss.sample_surface(20_000, seed=0)
+    uv = np.einsum("nk,nkd->nd", s.bary, np.asarray(m.visual.uv)[m.faces[row[s.faces]]])
+    baked = sample_image(img, uv)
+    direct = pair_lookup(pair)(s.faces, s.bary)
+    spot = read_mesh(data_path("spot"))
+    truth = sample_image(spot.texture[..., :3], np.einsum("nk,nkd->nd", s.bary, spot.FUV[ss.fmap[s.faces]]))
+    e_bake = 255 * np.abs(baked - direct).mean(axis=1)
+    assert e_bake.mean() < 2.0 and np.median(e_bake) < 0.5
+    err_baked, err_map = 255 * np.abs(baked - truth).mean(), 255 * np.abs(direct - truth).mean()
+    assert err_baked <= err_map + 1.0
