@@ -82,3 +82,18 @@ def test_baked_mesh_keeps_the_input_vertices_and_pads_the_islands(multichart_sph
     assert m.UV.min() >= 0 and m.UV.max() <= 1
     grey = (m.texture == 128).all(axis=2)
     assert 0.0 < grey.mean() < 0.9          # a background remains, but the islands grew by the padding
+
+
+def test_vectorised_rasterizer_equals_the_per_face_reference():
+    from neuralatlas.export.bake import rasterize_uv
+    from neuralatlas.implicit.bake import _rasterize
+
+    rng = np.random.default_rng(0)
+    FUV = rng.random((300, 3, 2)) * 0.3 + rng.random((300, 1, 2)) * 0.7
+    a, b = rasterize_uv(FUV, 128, chunk=5000), _rasterize(FUV, 128)   # small chunks: several groups
+    ka, kb = np.lexsort((a[2], a[1], a[0])), np.lexsort((b[2], b[1], b[0]))
+    for x, y in zip(a, b):
+        assert x.shape == y.shape
+    assert all(np.array_equal(x[ka], y[kb]) for x, y in zip(a[:3], b[:3]))
+    np.testing.assert_allclose(a[3][ka], b[3][kb], atol=1e-12)
+    assert len(a[0]) > 1000

@@ -31,14 +31,41 @@ logger = logging.getLogger(__name__)
 LAYOUTS = ("auto", "own", "xatlas", "disk")
 
 
-def rasterize_uv(FUV: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def rasterize_uv(FUV: np.ndarray, size: int, *, chunk: int = 4_000_000) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Texels (centres) covered by the UV triangles FUV (#F, 3, 2) ⊂ [0, 1]² of a (size, size) image.
 
-    Returns ``rows (M,), cols (M,), faces (M,), bary (M, 3)``; row 0 is v = 1.
+    Returns ``rows (M,), cols (M,), faces (M,), bary (M, 3)``; row 0 is v = 1. A texel centre on a
+    shared edge belongs to every triangle through it (the last one wins when written). Vectorised over
+    the faces' bounding boxes, ``chunk`` candidate texels at a time.
     """
-    from ..implicit.bake import _rasterize
-
-    return _rasterize(np.asarray(FUV, dtype=np.float64), int(size))
+    pix = np.asarray(FUV, dtype=np.float64) * size - 0.5    # texel centres at integer coordinates
+    lo = np.clip(np.floor(pix.min(axis=1)).astype(np.int64), 0, size - 1)
+    hi = np.clip(np.ceil(pix.max(axis=1)).astype(np.int64), 0, size - 1)
+    e1, e2 = pix[:, 1] - pix[:, 0], pix[:, 2] - pix[:, 0]
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    ok = np.abs(det) > 1e-14
+    w, h = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
+    n = np.where(ok, w * h, 0)
+    out = ([], [], [], [])
+    start = 0
+    while start < n.size:                                     # faces in groups of at most ~chunk candidates
+        csum = np.cumsum(n[start:])
+        stop = start + max(1, int(np.searchsorted(csum, chunk, side="right")))
+        f = np.repeat(np.arange(start, stop), n[start:stop])
+        k = np.arange(f.size) - np.repeat(np.cumsum(n[start:stop]) - n[start:stop], n[start:stop])
+        x = lo[f, 0] + k % w[f]
+        y = lo[f, 1] + k // w[f]
+        dx, dy = x - pix[f, 0, 0], y - pix[f, 0, 1]
+        l1 = (dx * e2[f, 1] - dy * e2[f, 0]) / det[f]
+        l2 = (e1[f, 0] * dy - e1[f, 1] * dx) / det[f]
+        l0 = 1 - l1 - l2
+        keep = (l0 >= -1e-9) & (l1 >= -1e-9) & (l2 >= -1e-9)
+        out[0].append(size - 1 - y[keep]); out[1].append(x[keep]); out[2].append(f[keep])
+        out[3].append(np.stack([l0[keep], l1[keep], l2[keep]], 1))
+        start = stop
+    if not out[0]:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
+    return tuple(np.concatenate(a) for a in out)
 
 
 def sample_image(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
