@@ -152,3 +152,22 @@ def test_pair_export_bakes_and_unknown_suffixes_are_user_errors(multichart_spher
     with pytest.raises(NeuralAtlasError, match="cannot export to"):
         write_textured_mesh(tmp_path / "x", TexturedMesh(np.zeros((3, 3)), np.array([[0, 1, 2]])))
     assert not (tmp_path / "t.stl").exists()
+
+
+def test_a_textured_input_keeps_its_look_in_the_new_uvs(multichart_sphere, tmp_path):
+    """prepare on a textured mesh: the disk UVs come with the input's texture re-baked into them."""
+    from conftest import paint
+    from neuralatlas.export import sample_image
+
+    surf = multichart_sphere["surface"]
+    files = export_result(surf, tmp_path / "ball.obj", resolution=512)
+    assert sorted(p.name for p in files) == ["ball.mtl", "ball.obj", "ball.png"]
+    m = load(files[0])
+    img = np.asarray(texture_of(m).convert("RGB"))
+    rng = np.random.default_rng(1)
+    f = rng.integers(0, len(m.faces), 5000)
+    b = rng.dirichlet(np.ones(3), 5000)
+    X = np.einsum("nk,nkd->nd", b, m.vertices[m.faces[f]])
+    got = sample_image(img, np.einsum("nk,nkd->nd", b, np.asarray(m.visual.uv)[m.faces[f]]))
+    err = np.abs(got - paint(X)).max(axis=1)
+    assert np.median(err) < 0.015 and np.quantile(err, 0.99) < 0.06, (np.median(err), np.quantile(err, 0.99))

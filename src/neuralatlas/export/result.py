@@ -3,7 +3,8 @@
 =====================  ==========================================================================
 result                 what is written
 =====================  ==========================================================================
-PreparedSurface        the input mesh (its vertex order, plus seam copies) with the disk UVs
+PreparedSurface        the input mesh (its vertex order, plus seam copies) with the disk UVs (a textured
+                       input's texture re-baked into them)
 NeuralParameterization the same mesh with the new UVs (give ``surface=`` the map or prepared surface)
 NeuralSurfaceMap       φ evaluated on a triangulation of its domain, UVs = the domain coordinates
 SurfacePair            the source with the target's texture baked through the map (:mod:`.bake`)
@@ -62,6 +63,18 @@ def _surface_of(obj):
                            "it was computed from")
 
 
+def _input_texture_in(surface, UV: np.ndarray, *, size: int = 1024) -> Optional[np.ndarray]:
+    """The input's own texture (read with its own UVs) re-baked into the layout UV (#Vc, 2) ⊂ [0, 1]², or None."""
+    img = surface.texture_image()
+    if img is None or surface.FUV is None:
+        return None
+    from .bake import bake_texture, sample_image
+
+    FUV = np.asarray(surface.FUV, dtype=np.float64)
+    return bake_texture(UV[surface.F], lambda f, b: sample_image(img, np.einsum("nk,nkd->nd", b, FUV[f]))[:, :3],
+                        size=size)
+
+
 def result_meshes(result, *, texture=None, checker: bool = False, resolution: Optional[int] = None,
                   surface=None) -> list[TexturedMesh]:
     """The :class:`TexturedMesh` (one per shape) that :func:`export_result` writes; see the module docstring."""
@@ -77,16 +90,17 @@ def result_meshes(result, *, texture=None, checker: bool = False, resolution: Op
     if resolution is not None and int(resolution) < 2:
         raise NeuralAtlasError(f"resolution must be at least 2, got {resolution}")
     img = None if isinstance(result, SurfacePair) else _texture(texture, checker)
-    if isinstance(result, PreparedSurface):
-        V, F, UV = prepared_mesh(result)
-        return [TexturedMesh(V, F, fit_unit_square(UV), img)]
-    if isinstance(result, NeuralParameterization):
-        surf = _surface_of(surface)
-        if result.UV.shape != surf.UV.shape:
-            raise NeuralAtlasError(f"the parameterisation has {len(result.UV)} vertices, the surface "
+    if isinstance(result, (PreparedSurface, NeuralParameterization)):
+        surf = result if isinstance(result, PreparedSurface) else _surface_of(surface)
+        new_uv = surf.UV if isinstance(result, PreparedSurface) else np.asarray(result.UV, dtype=np.float64)
+        if new_uv.shape != surf.UV.shape:
+            raise NeuralAtlasError(f"the parameterisation has {len(new_uv)} vertices, the surface "
                                    f"{len(surf.UV)}: not the surface it was computed from")
-        V, F, UV = prepared_mesh(surf, result.UV)
-        return [TexturedMesh(V, F, fit_unit_square(UV), img)]
+        V, F, UV = prepared_mesh(surf, new_uv)      # UV's rows are new_uv's (same bounding box)
+        UV = fit_unit_square(UV)
+        if img is None:   # a textured input keeps its look: its texture re-baked into the new layout
+            img = _input_texture_in(surf, fit_unit_square(new_uv), size=resolution or 1024)
+        return [TexturedMesh(V, F, UV, img)]
     if isinstance(result, NeuralSurfaceMap):
         if result.surface is None:
             raise NeuralAtlasError("the map has no embedded surface (no domain to triangulate)")
