@@ -144,8 +144,13 @@ def _chain_order(V: np.ndarray, ids: np.ndarray) -> np.ndarray:
     return ids[np.asarray(best[1])]
 
 
-def _write_deformed_obj(src_obj: Path, V_new: np.ndarray, out: Path) -> Path:
-    """A copy of the OBJ ``src_obj`` with its ``v`` lines replaced by V_new (same order; UVs and faces kept)."""
+def _write_deformed_obj(src_obj: Path, V_new: np.ndarray, out: Path, texture: str) -> list[Path]:
+    """A copy of the OBJ ``src_obj`` with its ``v`` lines replaced by V_new and a material showing ``texture``.
+
+    The file keeps the input's own ``v``/``vt`` indexing (faces and vertex order identical to
+    ``src_obj``, which a re-export through trimesh would not: it duplicates seam vertices), plus
+    ``mtllib`` and an ``.mtl`` of the same stem whose ``map_Kd`` is ``texture`` (a file name beside it).
+    """
     from .io.npzfile import atomic_path
 
     lines = src_obj.read_text().splitlines()
@@ -157,16 +162,20 @@ def _write_deformed_obj(src_obj: Path, V_new: np.ndarray, out: Path) -> Path:
                 raise NeuralAtlasError(f"{src_obj}: more vertices than expected")
             body.append("v {:.7g} {:.7g} {:.7g}".format(*V_new[k]))
             k += 1
-        elif line.startswith("mtllib") or line.startswith("usemtl"):
-            continue  # the texture travels as <stem>_texture.png next to the file
-        else:
+        elif not line.startswith(("mtllib", "usemtl")):
             body.append(line)
     if k != len(V_new):
         raise NeuralAtlasError(f"{src_obj}: {k} vertices, expected {len(V_new)}")
-    header = "# neuralatlas demo: spot, smoothly deformed (neuralatlas.demo.deformed_copy); same vertex order\n"
+    mtl = out.with_suffix(".mtl")
+    with atomic_path(mtl) as tmp:
+        tmp.write_text(f"newmtl {out.stem}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nmap_Kd {texture}\n")
+    first_f = next((n for n, line in enumerate(body) if line.startswith("f ")), len(body))
+    body.insert(first_f, f"usemtl {out.stem}")
+    header = (f"# neuralatlas demo: spot, smoothly deformed (neuralatlas.demo.deformed_copy); same vertex order\n"
+              f"mtllib {mtl.name}\n")
     with atomic_path(out) as tmp:
         tmp.write_text(header + "\n".join(body) + "\n")
-    return out
+    return [out, mtl]
 
 
 # ----------------------------------------------------------------------------
@@ -222,16 +231,14 @@ def _time_bar(enabled: bool, budget_s: float, desc: str):
 # ----------------------------------------------------------------------------
 # the demo
 # ----------------------------------------------------------------------------
-def _export_glb(obj: Path, out: Path) -> Path:
-    """OBJ (+MTL+PNG) → GLB with the texture embedded (trimesh)."""
-    import trimesh
+def _proxy_pair(pair):
+    """The baseline of the map tables: the same pair with H = its rotation R alone (h = identity)."""
+    from .maps.pair import SurfacePair
+    from .maps.planar import PlanarMapConfig, ResidualPlanarMap
+    from .maps.surface_to_surface import CompositeMap
 
-    from .io.npzfile import atomic_path
-
-    mesh = trimesh.load(obj, force="mesh", process=False)
-    with atomic_path(out) as tmp:
-        mesh.export(tmp, file_type="glb")
-    return out
+    h = ResidualPlanarMap(PlanarMapConfig(**pair.H.h.config())) if hasattr(pair.H.h, "config") else ResidualPlanarMap()
+    return SurfacePair(pair.src, pair.tgt, CompositeMap(h, pair.H.R.cpu().double().numpy()), pair.P, pair.Q, {})
 
 
 def _ground_truth(pair, V_tgt_input: np.ndarray) -> dict:
@@ -251,6 +258,7 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
     ``device``: where the maps are fitted (default CUDA when available); the later stages follow the maps.
     """
     from .data import data_path
+    from .export import bake_texture_transfer, write_textured_mesh
     from .geometry.io import read_mesh
     from .io.keypoints import Keypoints
     from .maps import evaluate_map, fit_surface_map, preset
@@ -274,8 +282,8 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
             spot = data_path("spot")
             mesh = read_mesh(spot)
             V2 = deformed_copy(mesh.V, cfg.deformation)
-            tgt = _write_deformed_obj(spot, V2, out / "spot_deformed.obj")
             shutil.copyfile(spot.with_name("spot_texture.png"), out / "spot_deformed_texture.png")
+            tgt = _write_deformed_obj(spot, V2, out / "spot_deformed.obj", "spot_deformed_texture.png")[0]
             ids = farthest_point_indices(mesh.V, cfg.keypoints)
             n_cut = 4
             cut = _chain_order(mesh.V, ids[:n_cut])
@@ -355,29 +363,45 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
 
         # -- transfer -----------------------------------------------------------------
         def transfer():
-            files = pair.transfer_texture(out, name="spot_transferred")
-            glb = _export_glb(Path(files["obj"]), out / "spot_transferred.glb")
+            baked = bake_texture_transfer(pair)
+            files = write_textured_mesh(out / "spot_transferred.obj", baked)
+            glb = write_textured_mesh(out / "spot_transferred.glb", baked)[0]
             gt = _ground_truth(pair, V2)
             pts = pair.transfer(held_kp)
             held_err = [float(np.linalg.norm(np.asarray(p["xyz"]) - V2[i])) for p, i in zip(pts, held)]
-            return files, glb, gt, held_err
+            return baked, files, glb, gt, held_err
 
-        tex_files, glb, gt, held_err = st.run("transfer", transfer)
+        baked, tex_files, glb, gt, held_err = st.run("transfer", transfer)
 
         # -- report --------------------------------------------------------------------
         def report():
             rep = Report("neuralatlas demo: spot → a deformed spot", command=command or "neuralatlas demo",
                          parameters={k: v for k, v in asdict(cfg).items() if v is not None})
             diag2 = float(np.linalg.norm(V2.max(0) - V2.min(0)))
+            from .viz.sections import _png_via_file
+            from .viz.transfer import render_texture_transfer
+
+            rep.add_image(None, _png_via_file(render_texture_transfer, pair, baked, per_vertex=False,
+                                              size=(1500, 600), title="spot wearing the deformed spot's texture, "
+                                              "carried back through the map (left); the deformed spot (right)"),
+                          caption="`spot_transferred.obj` / `.glb`: the texture baked through the map into spot's own "
+                                  "UV layout")
             rep.add_section("Overview", (
-                "The embedded **spot** mesh is prepared (cut through 4 keypoints, mapped onto the disk), "
-                "overfit by a neural surface map φ, given a low-distortion neural parameterisation, and mapped "
-                "onto a smoothly deformed copy of itself (generated at run time, same vertex order) under "
-                f"{len(constraints)} keypoint constraints; {len(held)} more keypoints are held out. The copy's "
-                "texture is then carried back through the map. Since the vertex order is shared, the true "
-                "correspondence is known."))
+                f"{cfg.keypoints} keypoints are picked on the embedded **spot** mesh: {len(cut)} to cut through, "
+                f"{len(constraints) - len(cut)} more constraints, {len(held)} held out. Spot is prepared (cut "
+                f"through the {len(cut)}, mapped onto the disk), overfit by a neural surface map φ, given a "
+                "low-distortion neural parameterisation, and mapped onto a smoothly deformed copy of itself "
+                f"(generated at run time, same vertex order) under the {len(constraints)} constraint keypoints; "
+                "the copy's texture is then baked back through the map. Since the vertex order is shared, the "
+                "true correspondence is known."))
             rows = {"ours": {"mean": gt["mean"], "median": gt["median"], "p95": gt["p95"], "max": gt["max"],
                              "held-out keypoints (mean)": float(np.mean(held_err)) / diag2 if held_err else None}}
+            proxy = _proxy_pair(pair)
+            gp = _ground_truth(proxy, V2)
+            held_p = [float(np.linalg.norm(np.asarray(p["xyz"]) - V2[i])) for p, i in zip(proxy.transfer(held_kp), held)]
+            rows["proxy (H = rotation)"] = {"mean": gp["mean"], "median": gp["median"], "p95": gp["p95"],
+                                            "max": gp["max"], "held-out keypoints (mean)":
+                                            float(np.mean(held_p)) / diag2 if held_p else None}
             rep.add_table("error against the true correspondence", rows,
                           note=f"distance between f(vᵢ) and the deformed vᵢ over all {gt['vertices']} vertices, "
                                "relative to the target's bounding-box diagonal.")
@@ -391,7 +415,7 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
             add_neural_surface_map_sections(rep, phi_s, name="spot", baselines=(
                 {"paper preset (same budget)": phi_paper} if phi_paper is not None else None))
             add_neural_parameterization_sections(rep, par, phi=phi_s, name="spot")
-            add_surface_map_pair_sections(rep, pair, name="spot → spot_deformed")
+            add_surface_map_pair_sections(rep, pair, name="spot → spot_deformed", baked=baked)
             return rep.write(out)
 
         report_path = st.run("report", report)
