@@ -27,7 +27,7 @@ __all__ = ["EXIT_USER_ERROR", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "json_safe", 
            "resolve_device", "call_with_device", "progress_enabled", "Progress", "cleaning_notes", "warn",
            "load_map", "load_or_prepare", "map_for", "CheckError", "UsageError", "count", "finite", "positive",
            "seed_type", "validate", "InputFile", "InputPath", "OutputFile", "OutputDir", "ExportFile", "Distinct",
-           "OutputTransaction", "MAX_STEPS", "MAX_SEED", "add_export_options", "export_into"]
+           "OutputTransaction", "read_image", "MAX_STEPS", "MAX_SEED", "add_export_options", "export_into"]
 
 EXIT_USER_ERROR = 2
 EXIT_INTERNAL = 1
@@ -314,15 +314,34 @@ def add_export_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checker", action="store_true", help="texture the exported mesh with a checkerboard")
 
 
-def export_into(tx: OutputTransaction, result, target, *, texture=None, checker: bool = False) -> list[str]:
+def export_into(tx: OutputTransaction, result, target, *, texture=None, checker: bool = False,
+                resolution: Optional[int] = None, surface=None) -> list[str]:
     """``export_result`` into a staging folder of ``tx``: the mesh and its sidecars land beside ``target`` on commit."""
-    try:
-        from ..export import export_result
-    except ImportError as exc:  # the export package is not installed in this build
-        from ..errors import NeuralAtlasError
+    from ..export import export_result
 
-        raise NeuralAtlasError(f"--export: mesh export is not available in this build ({exc})") from None
     target = Path(target)
     stage = tx.folder(target.parent)
-    written = export_result(result, stage / target.name, texture=texture, checker=checker)
+    written = export_result(result, stage / target.name, texture=texture, checker=checker, resolution=resolution,
+                            surface=surface)
     return [str(target.parent / Path(p).name) for p in written]
+
+
+def read_image(path: str, what: str = "texture"):
+    """An image file as (H, W, 3|4) uint8; one-line FormatError when missing or unreadable."""
+    import numpy as np
+    from PIL import Image
+
+    from ..errors import FormatError
+
+    p = Path(path)
+    if not p.is_file():
+        raise FormatError(f"{path}: no such {what} image")
+    try:
+        with Image.open(p) as im:
+            im = im.convert("RGBA" if im.mode in ("RGBA", "LA", "P") else "RGB")
+            a = np.asarray(im, dtype=np.uint8).copy()
+    except Exception as exc:
+        raise FormatError(f"{path}: not a readable {what} image ({exc.__class__.__name__})") from None
+    if min(a.shape[:2]) < 2:
+        raise FormatError(f"{path}: the {what} image is smaller than 2 × 2 pixels")
+    return a

@@ -7,31 +7,11 @@ import time
 from pathlib import Path
 
 from .checks import MAX_RESOLUTION, MAX_STEPS, MAX_THREADS
-from .common import (InputFile, OutputDir, OutputFile, OutputTransaction, Progress, add_device_option,
+from .common import (read_image, InputFile, OutputDir, OutputFile, OutputTransaction, Progress, add_device_option,
                      add_seed_option, call_with_device, count, deprecated_alias, finite, positive, preview_path,
                      print_json, progress_enabled, resolve_device)
 
 __all__ = ["register", "cmd_implicit", "cmd_render", "cmd_prune"]
-
-
-def _read_image(path: str, what: str):
-    import numpy as np
-    from PIL import Image
-
-    from ..errors import FormatError
-
-    p = Path(path)
-    if not p.is_file():
-        raise FormatError(f"{path}: no such {what} image")
-    try:
-        with Image.open(p) as im:
-            im = im.convert("RGBA" if im.mode in ("RGBA", "LA", "P") else "RGB")
-            a = np.asarray(im, dtype=np.uint8).copy()
-    except Exception as exc:
-        raise FormatError(f"{path}: not a readable {what} image ({exc.__class__.__name__})") from None
-    if min(a.shape[:2]) < 2:
-        raise FormatError(f"{path}: the {what} image is smaller than 2 × 2 pixels")
-    return a
 
 
 def _out(doc: dict, args, text: str) -> None:
@@ -135,8 +115,8 @@ def cmd_render(args: argparse.Namespace) -> int:
     from ..implicit import ImplicitSurface, render
 
     surf = ImplicitSurface.load(args.result)
-    tex = _read_image(args.texture, "texture") if args.texture else None
-    nmap = _read_image(args.normal_map, "normal map") if args.normal_map else None
+    tex = read_image(args.texture, "texture") if args.texture else None
+    nmap = read_image(args.normal_map, "normal map") if args.normal_map else None
     r = call_with_device(render, args.device, surf, view=tuple(args.view), size=tuple(args.size), texture=tex,
                          normal_map=nmap, mode=args.mode, threads=args.threads)
     out = Path(args.output)

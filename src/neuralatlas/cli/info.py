@@ -9,34 +9,11 @@ from .common import InputPath, print_json
 __all__ = ["register", "cmd_info"]
 
 
-def _basic(path: str) -> dict:
-    """The header of a result file (used while :mod:`neuralatlas.export` is not installed)."""
-    from ..io.npzfile import read_npz
-
-    p = Path(path)
-    if p.is_dir():
-        p = p / "collection.npz"
-    _, meta = read_npz(p)
-    return {"file": str(path), "kind": meta.get("kind"), "version": meta.get("version"), "arrays": meta.get("arrays"),
-            "summary": meta.get("summary"), "provenance": meta.get("provenance")}
-
-
 def cmd_info(args: argparse.Namespace) -> int:
-    try:
-        from ..export import describe, format_description
-    except ImportError:
-        describe = format_description = None
-    if describe is not None:
-        doc = describe(args.file)
-        print_json(doc) if args.json else print(format_description(doc))
-        return 0
-    doc = _basic(args.file)
-    if args.json:
-        print_json(doc)
-    else:
-        print(f"{args.file}: neuralatlas {doc['kind']} (format version {doc['version']})")
-        for k, v in (doc.get("summary") or {}).items():
-            print(f"  {k:32s} {v}")
+    from ..export import describe, format_description
+
+    doc = describe(args.file)
+    print_json(doc) if args.json else print(format_description(doc))
     return 0
 
 

@@ -122,6 +122,12 @@ def _transfer_rules(args) -> None:
                          "collection folder")
     if args.points is None and args.dense is None and args.texture_out is None:
         raise UsageError("give --points FILE, --dense OUT.npz or --texture-out DIR")
+    if args.texture is not None and args.texture_out is None:
+        raise UsageError("--texture IMAGE is baked into --texture-out DIR: give that folder too")
+    if args.texture is not None:  # a bad image fails before any work
+        from .common import read_image
+
+        args.texture_image = read_image(args.texture, "texture")[..., :3]
 
 
 def transfer_with_pair(pair, args: argparse.Namespace, doc: dict) -> int:
@@ -144,7 +150,8 @@ def transfer_with_pair(pair, args: argparse.Namespace, doc: dict) -> int:
                       meta={"map": args.map, **{k: v for k, v in doc.items() if k in ("from", "to")}})
             doc["dense"] = dense
         if texture_out is not None:
-            written = pair.transfer_texture(tx.folder(texture_out))
+            image = getattr(args, "texture_image", None)
+            written = pair.transfer_texture(tx.folder(texture_out), texture=image)
             doc["texture"] = _final_paths(tx, written)
     _print_transfer(doc, args)
     return 0
@@ -238,11 +245,13 @@ def register(sub, common) -> None:
     st.add_argument("--points", metavar="FILE", help="vertex ids, x y z points or .vts of the source")
     st.add_argument("--dense", metavar="OUT.npz", help="write every source vertex's target point to this .npz")
     st.add_argument("--texture-out", metavar="DIR",
-                    help="write the source mesh carrying the target's texture (OBJ+MTL+PNG) here")
+                    help="write the source mesh with the target's texture baked into its UVs (OBJ+MTL+PNG, GLB)")
+    st.add_argument("--texture", metavar="IMAGE",
+                    help="the target texture to bake (default: the target's own, else a checkerboard)")
     st.add_argument("--from", dest="from_shape", metavar="I", help="source shape of a collection (index or name)")
     st.add_argument("--to", dest="to_shape", metavar="J", help="target shape of a collection (index or name)")
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=cmd_transfer, checks=[
-        InputPath("map", "MAP"), InputFile("points"), OutputFile("dense", "--dense", suffixes=(".npz",)),
+        InputPath("map", "MAP"), InputFile("points"), InputFile("texture"), OutputFile("dense", "--dense", suffixes=(".npz",)),
         OutputDir("texture_out", "--texture-out"), Distinct("map", "points", "dense", "texture_out"),
         _transfer_rules])

@@ -144,56 +144,19 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    """``export RESULT -o FILE``: a map's mesh of φ over a triangulated disk; any other result through export_result."""
+    """``export RESULT -o FILE``: any result as a mesh with UVs (neuralatlas.export.export_result)."""
+    from .. import load
     from ..io.npzfile import read_meta
 
     out = Path(args.output)
     kind = read_meta(args.result).get("kind") if not Path(args.result).is_dir() else "surface_collection"
+    result = load(args.result)
+    surface = load(args.surface) if args.surface else None
     with OutputTransaction() as tx:
-        if kind == "neural_surface_map":
-            from ..maps import export_mesh
-
-            phi = load_map(args.result)
-            V, F, UV = export_mesh(phi, resolution=args.resolution, space="input")
-            if out.suffix.lower() == ".obj" and not args.checker:
-                from ..maps import write_obj
-
-                write_obj(tx.path(out), V, F, UV)
-                files = [str(out)]
-            else:
-                files = _export_arrays(tx, V, F, UV, out, checker=args.checker)
-            doc = {"output": str(out), "kind": kind, "vertices": int(V.shape[0]), "faces": int(F.shape[0]),
-                   "files": files}
-        else:
-            from .. import load
-
-            files = export_into(tx, load(args.result), out, checker=args.checker)
-            doc = {"output": str(out), "kind": kind, "files": files}
-    report(args, doc, lambda d: f"exported {d['output']}" + (
-        f": {d['vertices']} vertices, {d['faces']} faces" if "vertices" in d else f" ({', '.join(d['files'])})"))
+        files = export_into(tx, result, out, checker=args.checker, resolution=args.resolution, surface=surface)
+    doc = {"output": str(out), "kind": kind, "files": files}
+    report(args, doc, lambda d: f"exported {d['output']} ({', '.join(d['files'])})")
     return 0
-
-
-def _export_arrays(tx, V, F, UV, out: Path, *, checker: bool) -> list[str]:
-    """A mesh of φ with UVs in [0, 1]² through export_result when available, else trimesh directly."""
-    try:
-        from ..export import export_mesh_arrays  # optional helper of the export package
-    except ImportError:
-        export_mesh_arrays = None
-    if export_mesh_arrays is not None:
-        stage = tx.folder(out.parent)
-        return [str(out.parent / Path(p).name) for p in export_mesh_arrays(V, F, UV, stage / out.name,
-                                                                           checker=checker)]
-    import numpy as np
-    import trimesh
-
-    lo, hi = UV.min(0), UV.max(0)
-    uv01 = (UV - lo) / max(float((hi - lo).max()), 1e-12)
-    mesh = trimesh.Trimesh(np.asarray(V), np.asarray(F), process=False,
-                           visual=trimesh.visual.TextureVisuals(uv=uv01))
-    tmp = tx.path(out)
-    mesh.export(tmp, file_type=out.suffix.lower().lstrip("."))
-    return [str(out)]
 
 
 # ----------------------------------------------------------------------------
@@ -215,7 +178,7 @@ def cmd_parametrize(args: argparse.Namespace) -> int:
     with OutputTransaction() as tx:
         res.save(tx.path(args.output))
         if args.export:
-            doc["exported"] = export_into(tx, res, args.export, checker=args.checker)
+            doc["exported"] = export_into(tx, res, args.export, checker=args.checker, surface=phi)
         if args.report:
             doc["report"] = _report_into(tx, res, args, phi=phi)
     doc["total_seconds"] = round(time.perf_counter() - t0, 3)
@@ -303,11 +266,14 @@ def register(sub, common) -> None:
                                     "pair's source with the target's UVs, an atlas's or collection's shapes.")
     sx.add_argument("result", metavar="RESULT", help="a neuralatlas .npz result (or collection folder)")
     sx.add_argument("-o", "--output", required=True, help="output .obj (+ .mtl/.png), .glb or .ply")
-    sx.add_argument("--resolution", type=count(2, MAX_RESOLUTION), default=256,
-                    help="grid resolution of a fitted map's disk (default 256)")
+    sx.add_argument("--resolution", type=count(2, MAX_RESOLUTION),
+                    help="grid points across the domain of a map, atlas, collection or implicit surface, or the "
+                         "texture side of a pair (default: the result's own)")
+    sx.add_argument("--surface", metavar="MAP_OR_PREPARED",
+                    help="the fitted map or prepared surface a parameterisation was computed on")
     sx.add_argument("--checker", action="store_true", help="texture the mesh with a checkerboard")
     sx.add_argument("--json", action="store_true")
-    sx.set_defaults(func=cmd_export, checks=[InputFile("result", "RESULT", dir_ok=True),
+    sx.set_defaults(func=cmd_export, checks=[InputFile("result", "RESULT", dir_ok=True), InputFile("surface"),
                                              ExportFile("output", "-o/--output")])
 
     spz = sub.add_parser("parametrize", parents=[common], help="neural UV map h minimising the true distortion",
