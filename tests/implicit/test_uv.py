@@ -101,3 +101,35 @@ def test_generated_atlases_cover_the_faces_in_order(tmp_path):
     mesh, FUV, src = load_mesh_for_implicit(obj, atlas="xatlas")
     assert src == "xatlas" and FUV.shape == (F.shape[0], 3, 2)
     assert uv_charts(F, FUV)[1] >= 1
+
+
+def test_xatlas_sees_a_normalised_mesh_at_any_scale(tmp_path, capfd):
+    """Issue 16.2: at 1e12 xatlas hung printing asserts, at 1e-12 it made hundreds of charts."""
+    import time
+
+    from meshes import torus
+    from neuralatlas.implicit.model import load_mesh_for_implicit
+    from neuralatlas.implicit.uv import generate_atlas, uv_charts
+
+    V, F = torus(sections=24, tube=10)
+    V = V + np.array([0.3, -0.2, 0.1])
+    counts = {}
+    for scale in (1.0, 1e12, 1e-12):
+        path = tmp_path / f"torus_{scale:g}.obj"
+        with open(path, "w") as f:
+            for v in V * scale:
+                f.write(f"v {v[0]:.17g} {v[1]:.17g} {v[2]:.17g}\n")
+            for t in F:
+                f.write(f"f {t[0] + 1} {t[1] + 1} {t[2] + 1}\n")
+        t0 = time.perf_counter()
+        mesh, FUV, source = load_mesh_for_implicit(path, atlas="xatlas")
+        assert time.perf_counter() - t0 < 20
+        assert source == "xatlas" and FUV.shape == (F.shape[0], 3, 2) and np.isfinite(FUV).all()
+        counts[scale] = uv_charts(F, FUV)[1]
+        np.testing.assert_allclose(mesh.V, V * scale, rtol=1e-12, atol=0)     # the mesh itself is untouched
+    assert counts[1e12] == counts[1.0] == counts[1e-12], counts
+    assert counts[1.0] < 20
+    out = capfd.readouterr()
+    assert "ASSERT" not in out.out + out.err and out.out == ""
+    # the uvs do not depend on the scale either
+    np.testing.assert_allclose(generate_atlas(V * 1e12, F), generate_atlas(V, F), atol=1e-6)

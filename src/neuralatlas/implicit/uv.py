@@ -26,7 +26,7 @@ import torch
 from ..errors import MeshError, ParameterizationError
 
 __all__ = ["uv_charts", "closest_surface", "ChartSamples", "label_points", "chart_samples", "texture_lookup",
-           "default_texture", "generate_atlas", "disk_atlas", "fit_classifier", "fit_uv_net", "fit_color_net",
+           "default_texture", "normalized_for_tools", "generate_atlas", "disk_atlas", "fit_classifier", "fit_uv_net", "fit_color_net",
            "predict_uv", "evaluate_texture_nets"]
 
 
@@ -145,6 +145,26 @@ def default_texture(size: int = 512, *, squares: int = 16) -> np.ndarray:
     return (255 * np.clip(img, 0, 1)).astype(np.uint8)
 
 
+def normalized_for_tools(V: np.ndarray) -> np.ndarray:
+    """V (#V, 3) centred at its bounding-box centre and scaled so the box's longest side is 1.
+
+    Third-party geometry tools (xatlas, ...) use absolute tolerances; they must only ever see this copy.
+
+    Raises
+    ------
+    MeshError
+        Non-finite coordinates or a mesh of zero extent.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    if V.size == 0 or not np.isfinite(V).all():
+        raise MeshError("the mesh has no vertices or non-finite coordinates")
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    s = float((hi - lo).max())
+    if not np.isfinite(s) or s <= 0:
+        raise MeshError("the mesh has zero extent (all vertices coincide)")
+    return (V - 0.5 * (lo + hi)) / s
+
+
 def generate_atlas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Per-corner UVs (#F, 3, 2) of an atlas made by the ``xatlas`` package (faces keep their order)."""
     try:
@@ -152,7 +172,11 @@ def generate_atlas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     except ImportError:
         raise ParameterizationError("the mesh has no UV atlas and the optional package 'xatlas' is not "
                                     "installed; pip install xatlas (or give a mesh with UVs)") from None
-    vmap, idx, uvs = xatlas.parametrize(np.ascontiguousarray(V, dtype=np.float32),
+    # xatlas works in float32 with absolute tolerances: at 1e12 its normals fail to normalise (it loops,
+    # printing asserts), at 1e-12 it splits the mesh into hundreds of charts. Give it the mesh centred and
+    # scaled to a unit bounding box; its uvs are scale-free, so nothing has to be mapped back.
+    Vn = normalized_for_tools(V)
+    vmap, idx, uvs = xatlas.parametrize(np.ascontiguousarray(Vn, dtype=np.float32),
                                         np.ascontiguousarray(F, dtype=np.uint32))
     if idx.shape[0] != F.shape[0] or not np.array_equal(vmap[idx], F):
         raise ParameterizationError("xatlas changed the faces of the mesh; cannot use its atlas")
