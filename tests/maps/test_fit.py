@@ -107,8 +107,38 @@ def test_resume_from_checkpoint_matches_uninterrupted(bump, tmp_path):
     assert resumed.meta["fit"]["iterations"] == 20
     uv = torch.rand(64, 2) - 0.5
     assert torch.allclose(full(uv), resumed(uv), atol=1e-7)
-    with pytest.raises(NeuralAtlasError, match="another configuration"):
-        fit_surface_map(bump, preset("fast", steps=21), seed=1, resume=ck)
+    with pytest.raises(FormatError, match="another configuration .differs in steps"):
+        fit_surface_map(bump, preset("fast", steps=21, lr_direct=1e-3), seed=1, resume=ck)
+
+
+def test_resume_refuses_a_checkpoint_of_another_surface(bump, tmp_path):
+    """Issue 16.3: a checkpoint of another surface was accepted and gave a bad map."""
+    from neuralatlas.maps.fit import check_checkpoint
+
+    cfg = preset("fast", steps=4)
+    ck = tmp_path / "ck.npz"
+    fit_surface_map(bump, cfg, seed=0, checkpoint=ck)
+    assert check_checkpoint(ck, bump, cfg)[1]["surface_sha256"] == na.maps.fit.surface_sha256(bump)
+    V, F = grid_disk(16)
+    other = na.prepare(write_obj(tmp_path / "flat.obj", V, F))
+    for bad in (other, ):
+        with pytest.raises(FormatError, match="made for another surface") as e:
+            fit_surface_map(bad, cfg, seed=0, resume=ck)
+        assert "\n" not in str(e.value)
+    # the same surface loaded from its file resumes (a finished run: nothing left to do, same weights)
+    bump.save(tmp_path / "bump.npz")
+    again = na.load(tmp_path / "bump.npz")
+    done = fit_surface_map(again, cfg, seed=0, resume=ck)
+    assert done.meta["fit"]["iterations"] == 4
+    # a checkpoint that does not record its surface (an older neuralatlas) is refused too
+    arrays, meta = check_checkpoint(ck, bump, cfg)
+    from neuralatlas.io.npzfile import write_npz
+
+    meta = {k: v for k, v in meta.items() if k not in ("format", "kind", "version", "arrays", "surface_sha256")}
+    write_npz(tmp_path / "old.npz", kind="fit_checkpoint", version=1, arrays=arrays,
+              descriptions={k: "x" for k in arrays}, meta=meta)
+    with pytest.raises(FormatError, match="does not record which surface"):
+        fit_surface_map(bump, cfg, seed=0, resume=tmp_path / "old.npz")
 
 
 def test_nan_guard(bump):

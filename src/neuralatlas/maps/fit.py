@@ -34,7 +34,7 @@ import scipy.sparse.linalg as spla
 import torch
 
 from ..diffgeo import normals
-from ..errors import NeuralAtlasError
+from ..errors import FormatError, NeuralAtlasError
 from ..io.npzfile import read_npz, write_npz
 from ..prepared import PreparedSurface
 from .presets import named_preset
@@ -42,7 +42,8 @@ from .schedule import StepBudget
 from .networks import FeatureGridMLP, GridConfig, ResidualConfig, build_network
 from .surface_map import NeuralSurfaceMap, default_device
 
-__all__ = ["FitConfig", "PRESETS", "preset", "fit_surface_map", "warm_start_direct_grid", "SurfaceSampler",
+__all__ = ["FitConfig", "PRESETS", "preset", "fit_surface_map", "check_checkpoint", "surface_sha256",
+           "warm_start_direct_grid", "SurfaceSampler",
            "auto_direct_resolution"]
 
 logger = logging.getLogger(__name__)
@@ -242,8 +243,19 @@ def _loss(net, uv, x, n_f, normal_weight: float):
     return pos, pos, torch.zeros((), device=uv.device)
 
 
+CHECKPOINT_KIND = "fit_checkpoint"
+CHECKPOINT_VERSION = 2   # 2: records the surface's SHA-256
+
+
+def surface_sha256(surface: PreparedSurface) -> str:
+    """SHA-256 of the arrays a fit depends on (``V``, ``F``, ``UV`` of the prepared surface)."""
+    from ..io.provenance import arrays_sha256
+
+    return arrays_sha256({"V": surface.V, "F": surface.F, "UV": surface.UV})
+
+
 def _save_checkpoint(path: Path, net, opt, sampler, step: int, total: int, config: FitConfig, history: list,
-                     elapsed: float) -> None:
+                     elapsed: float, surface_digest: str) -> None:
     arrays, desc = {}, {}
     for k, v in net.state_dict().items():
         arrays[f"param/{k}"], desc[f"param/{k}"] = v.detach().cpu().numpy(), "weight"
@@ -255,12 +267,58 @@ def _save_checkpoint(path: Path, net, opt, sampler, step: int, total: int, confi
             desc[key] = "optimizer state"
     arrays["rng"], desc["rng"] = sampler.get_state(), "sampler generator state"
     meta = {"step": step, "total_steps": total, "config": config.to_dict(), "history": history, "elapsed": elapsed,
+            "surface_sha256": surface_digest,
             "param_groups": [{k: v for k, v in g.items() if k != "params"} for g in st["param_groups"]]}
-    write_npz(path, kind="fit_checkpoint", version=1, arrays=arrays, descriptions=desc, meta=meta)
+    write_npz(path, kind=CHECKPOINT_KIND, version=CHECKPOINT_VERSION, arrays=arrays, descriptions=desc, meta=meta)
 
 
-def _load_checkpoint(path: Path, net, opt, sampler):
-    arrays, meta = read_npz(path, kind="fit_checkpoint", max_version=1)
+def check_checkpoint(path: str | Path, surface: PreparedSurface, config: FitConfig) -> tuple[dict, dict]:
+    """Read a checkpoint and refuse it unless it was made for ``surface`` with ``config``.
+
+    Returns ``(arrays, meta)``. Cheap enough to call before any work (the CLI does).
+
+    Raises
+    ------
+    FormatError
+        Not a checkpoint, corrupted, written for another surface (SHA-256 of V, F, UV differs) or by an
+        older neuralatlas that did not record it, or with another configuration (the differing keys are named).
+    """
+    arrays, meta = read_npz(path, kind=CHECKPOINT_KIND, max_version=CHECKPOINT_VERSION)
+    want = surface_sha256(surface)
+    got = meta.get("surface_sha256")
+    if not isinstance(got, str):
+        raise FormatError(f"{path}: the checkpoint does not record which surface it was made for "
+                          "(written by an older neuralatlas); start the fit again without --resume")
+    if got != want:
+        raise FormatError(f"{path}: the checkpoint was made for another surface (SHA-256 {got[:12]}…, this "
+                          f"surface {want[:12]}…); resume only with the surface it was made for")
+    saved, now = meta.get("config"), config.to_dict()
+    if saved != now:
+        keys = sorted(set(saved) ^ set(now) | {k for k in set(saved) & set(now) if saved[k] != now[k]}) \
+            if isinstance(saved, dict) else ["config"]
+        raise FormatError(f"{path}: the checkpoint was written with another configuration (differs in "
+                          f"{', '.join(keys)}); resume with the same options")
+    for key, typ in (("step", int), ("history", list), ("elapsed", (int, float)), ("param_groups", list)):
+        if not isinstance(meta.get(key), typ) or isinstance(meta.get(key), bool):
+            raise FormatError(f"{path}: corrupted checkpoint ({key!r} missing or of the wrong type)")
+    if meta.get("total_steps") is not None and not isinstance(meta["total_steps"], int):
+        raise FormatError(f"{path}: corrupted checkpoint ('total_steps' of the wrong type)")
+    if "rng" not in arrays:
+        raise FormatError(f"{path}: corrupted checkpoint (no sampler state)")
+    return arrays, meta
+
+
+def _load_checkpoint(path: Path, net, opt, sampler, surface: PreparedSurface, config: FitConfig):
+    arrays, meta = check_checkpoint(path, surface, config)
+    try:
+        _restore(arrays, meta, net, opt, sampler)
+    except (RuntimeError, ValueError, KeyError, TypeError, IndexError) as exc:
+        raise FormatError(f"{path}: corrupted checkpoint ({exc.__class__.__name__}: "
+                          f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
+    return meta
+
+
+def _restore(arrays, meta, net, opt, sampler) -> None:
     net.load_state_dict({k[6:]: torch.from_numpy(np.array(v)) for k, v in arrays.items() if k.startswith("param/")})
     st = opt.state_dict()
     state: dict = {}
@@ -273,7 +331,6 @@ def _load_checkpoint(path: Path, net, opt, sampler):
     st["state"] = state
     opt.load_state_dict(st)
     sampler.set_state(arrays["rng"])
-    return meta
 
 
 def fit_surface_map(surface: PreparedSurface, config: Optional[FitConfig] = None, *, seed: int = 0,
@@ -313,6 +370,9 @@ def fit_surface_map(surface: PreparedSurface, config: Optional[FitConfig] = None
         Unknown options, or the loss became NaN/inf.
     """
     config = config or preset("fast")
+    digest = surface_sha256(surface) if (checkpoint is not None or resume is not None) else None
+    if resume is not None:
+        check_checkpoint(resume, surface, config)      # refuse another surface's checkpoint before any work
     dev = torch.device(device) if device is not None else default_device()
     torch.manual_seed(seed)
     t0 = time.perf_counter()
@@ -327,10 +387,8 @@ def fit_surface_map(surface: PreparedSurface, config: Optional[FitConfig] = None
     step, total = 0, config.steps
     elapsed0 = 0.0
     if resume is not None:
-        meta = _load_checkpoint(Path(resume), net, opt, sampler)
+        meta = _load_checkpoint(Path(resume), net, opt, sampler, surface, config)
         step, total, history, elapsed0 = meta["step"], meta["total_steps"], meta["history"], meta["elapsed"]
-        if meta["config"] != config.to_dict():
-            raise NeuralAtlasError(f"{resume}: the checkpoint was written with another configuration")
     bar = None
     last_ckpt = time.perf_counter()
     budget = StepBudget(steps=config.steps, budget_s=config.budget_s, final_ratio=config.lr_final_ratio,
@@ -366,7 +424,7 @@ def fit_surface_map(surface: PreparedSurface, config: Optional[FitConfig] = None
                 bar.set_postfix(loss=f"{float(loss.detach()):.2e}")
         if checkpoint is not None and time.perf_counter() - last_ckpt > checkpoint_every_s:
             _save_checkpoint(Path(checkpoint), net, opt, sampler, step, budget.total, config, history,
-                             elapsed0 + time.perf_counter() - t0)
+                             elapsed0 + time.perf_counter() - t0, digest)
             last_ckpt = time.perf_counter()
         if callback is not None:
             callback(step, net)
@@ -377,7 +435,7 @@ def fit_surface_map(surface: PreparedSurface, config: Optional[FitConfig] = None
         bar.close()
     if checkpoint is not None:
         _save_checkpoint(Path(checkpoint), net, opt, sampler, step, budget.total or step, config, history,
-                         elapsed0 + time.perf_counter() - t0)
+                         elapsed0 + time.perf_counter() - t0, digest)
     seconds = elapsed0 + time.perf_counter() - t0
     stop_reason = stop_reason or budget.stop_reason
     meta = {"fit": {"config": config.to_dict(), "seed": seed, "device": str(dev), "iterations": step,
