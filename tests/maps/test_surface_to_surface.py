@@ -223,7 +223,7 @@ def test_keypoints_that_do_not_fit_the_mesh(spheres, tmp_path):
     with pytest.raises(KeypointError, match="out of range"):
         map_surfaces(src, tgt, read_keypoints(big), read_keypoints(big), PairConfig(steps=1))
     far = tmp_path / "far.txt"
-    far.write_text("10 10 10\n")
+    far.write_text("10.0 10.0 10.0\n")
     with pytest.raises(KeypointError, match="away from the surface"):
         map_surfaces(src, tgt, read_keypoints(far), read_keypoints(far), PairConfig(steps=1))
     two = tmp_path / "two.txt"

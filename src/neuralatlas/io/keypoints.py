@@ -1,4 +1,22 @@
-"""Keypoint files: vertex indices, ``x y z`` points, or SHREC ``.vts`` (``index x y z``, 0-based).
+"""Keypoint files: vertex indices, ``x y z`` points, or SHREC ``.vts`` rows (``index x y z``).
+
+Format rules (:func:`read_keypoints`):
+
+* **one keypoint per line**; ``#`` starts a comment; blank lines are skipped;
+  values are separated by spaces, tabs or commas;
+* a line is either ``index`` (a vertex of the input mesh, 0-based), or
+  ``x y z`` (a point, snapped to the surface), or ``index x y z`` (a SHREC
+  ``.vts`` row: the index is used, the point is informative); every line of a
+  file has the same form;
+* a file named ``*.vts`` holds ``index x y z`` rows only;
+* an index is a non-negative integer below 2^53, written as digits (``17``)
+  or as an integer-valued number (``17.0``); anything else (``1.5``, ``-1``,
+  ``1e20``) is refused, quoting the value as written;
+* a file of one line with several values is ambiguous when they could be a
+  list of indices: ``0 7 63`` (three indices or one point?) and ``0 7 63 8``
+  (four indices or one ``.vts`` row?) are refused; write one index per line,
+  or write a single point with a decimal point (``0.0 7 63``). One line of
+  2 or 5+ values is refused too.
 
 Indices and coordinates refer to the user's input mesh *as given* (before
 cleaning, normalising and cutting); :func:`keypoints_to_uv` does the
@@ -6,6 +24,8 @@ bookkeeping through a :class:`~neuralatlas.prepared.PreparedSurface`.
 """
 from __future__ import annotations
 
+import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -34,52 +54,90 @@ class Keypoints:
         return int(self.indices.shape[0] if self.indices is not None else self.points.shape[0])
 
 
+_MAX_INDEX = 2 ** 53
+_INT_TOKEN = re.compile(r"^\+?[0-9]+$")
+
+
+def _parse_index(tok: str, where: str) -> int:
+    """A vertex index from its text, or a one-line KeypointError quoting the text."""
+    if _INT_TOKEN.match(tok):
+        v = int(tok)
+    else:
+        try:
+            f = float(tok)
+        except ValueError:
+            raise KeypointError(f"{where}: vertex index {tok!r} is not a number") from None
+        if not math.isfinite(f) or f != math.floor(f) or f < 0:
+            raise KeypointError(f"{where}: vertex index {tok!r} is not a non-negative integer")
+        if f >= _MAX_INDEX:
+            raise KeypointError(f"{where}: vertex index {tok!r} is too large (at most {_MAX_INDEX - 1})")
+        v = int(f)
+    if v >= _MAX_INDEX:
+        raise KeypointError(f"{where}: vertex index {tok!r} is too large (at most {_MAX_INDEX - 1})")
+    return v
+
+
 def read_keypoints(path: str | Path) -> Keypoints:
-    """Parse a keypoint file (format detected from the number of columns; ``#`` starts a comment).
+    """Parse a keypoint file following the module's format rules.
+
+    Returns
+    -------
+    Keypoints : kind ``"indices"`` (K,) int64, ``"points"`` (K, 3) float64 or ``"vts"`` (both).
 
     Raises
     ------
     KeypointError
-        Missing or empty file, rows of different lengths, non-numbers, NaN, negative indices.
+        Missing, unreadable or empty file, rows of different lengths, non-numbers, NaN/inf,
+        negative, fractional or huge indices, ambiguous one-line lists. One line, naming the file
+        (and the line where there is one).
     """
     path = Path(path)
     if not path.is_file():
-        raise KeypointError(f"{path}: no such keypoint file")
-    rows = []
-    for ln, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
+        raise KeypointError(f"{path}: {'is a directory, expected a keypoint file' if path.is_dir() else 'no such keypoint file'}")
+    try:
+        text = path.read_bytes().decode("utf-8", errors="replace")
+    except OSError as exc:
+        raise KeypointError(f"{path}: cannot read the keypoint file ({exc.strerror})") from None
+    rows: list[tuple[int, list[str]]] = []
+    for ln, line in enumerate(text.splitlines(), 1):
         line = line.split("#", 1)[0].strip()
         if not line:
             continue
-        parts = line.replace(",", " ").split()
-        try:
-            rows.append([float(x) for x in parts])
-        except ValueError:
-            raise KeypointError(f"{path}:{ln}: not a number in {line!r}") from None
+        rows.append((ln, line.replace(",", " ").split()))
     if not rows:
         raise KeypointError(f"{path}: no keypoints in the file")
-    ncols = {len(r) for r in rows}
-    if len(rows) == 1 and len(rows[0]) not in (3, 4):  # "3 17 42" on one line: indices
-        rows = [[x] for x in rows[0]]
-        ncols = {1}
+    ncols = sorted({len(r) for _, r in rows})
     if len(ncols) != 1:
-        raise KeypointError(f"{path}: rows have different numbers of columns {sorted(ncols)}")
-    A = np.asarray(rows, dtype=np.float64)
-    if not np.isfinite(A).all():
-        raise KeypointError(f"{path}: non-finite values (NaN/inf)")
-    n = A.shape[1]
-
-    def as_index(col):
-        if (col != np.round(col)).any() or (col < 0).any():
-            raise KeypointError(f"{path}: vertex indices must be non-negative integers")
-        return col.astype(np.int64)
-
-    if n == 1:
-        return Keypoints("indices", as_index(A[:, 0]), None, str(path))
-    if n == 3:
-        return Keypoints("points", None, A, str(path))
-    if n == 4:
-        return Keypoints("vts", as_index(A[:, 0]), A[:, 1:], str(path))
-    raise KeypointError(f"{path}: {n} columns per row; expected 1 (vertex index), 3 (x y z) or 4 (index x y z)")
+        raise KeypointError(f"{path}: rows have different numbers of columns {ncols}; one keypoint per line")
+    n = ncols[0]
+    vts = path.suffix.lower() == ".vts"
+    if vts and n != 4:
+        raise KeypointError(f"{path}: {n} columns per row; a .vts file has rows 'index x y z'")
+    if n not in (1, 3, 4):
+        what = "values on one line; put one keypoint per line" if len(rows) == 1 else "columns per row"
+        raise KeypointError(f"{path}: {n} {what} (expected 1: vertex index, 3: x y z, or 4: index x y z)")
+    if len(rows) == 1 and not vts and n in (3, 4) and all(_INT_TOKEN.match(t) for t in rows[0][1]):
+        what = "one x y z point" if n == 3 else "one .vts row (index x y z)"
+        raise KeypointError(f"{path}: the one line {' '.join(rows[0][1])!r} is ambiguous: {n} vertex indices or "
+                            f"{what}? Put one index per line, or write a point with a decimal point")
+    indices = [] if n in (1, 4) else None
+    coords = [] if n in (3, 4) else None
+    for ln, toks in rows:
+        where = f"{path}:{ln}"
+        if indices is not None:
+            indices.append(_parse_index(toks[0], where))
+        if coords is not None:
+            try:
+                xyz = [float(t) for t in toks[-3:]]
+            except ValueError:
+                raise KeypointError(f"{where}: not a number in {' '.join(toks)!r}") from None
+            if not all(math.isfinite(x) for x in xyz):
+                raise KeypointError(f"{where}: non-finite values (NaN/inf) in {' '.join(toks)!r}")
+            coords.append(xyz)
+    I = None if indices is None else np.asarray(indices, dtype=np.int64)
+    P = None if coords is None else np.asarray(coords, dtype=np.float64).reshape(-1, 3)
+    kind = {1: "indices", 3: "points", 4: "vts"}[n]
+    return Keypoints(kind, I, P, str(path))
 
 
 def keypoints_to_uv(kp: Keypoints, surface, *, max_distance_rel: float = 0.02) -> np.ndarray:
