@@ -181,3 +181,44 @@ def test_report_sections(fitted, tmp_path):
     html = rep.write(tmp_path).read_text()
     for h in ("ours against the baselines", "Geometry and size", "Renders from azimuth 0", "overfit_color"):
         assert h in html
+
+
+def test_prune_follows_a_provenance_path_only_when_its_sha256_matches(fitted, tmp_path):
+    """Issue 16.12: prune without --mesh opened provenance.input unchecked (a crafted relative path was followed)."""
+    import copy
+    import shutil
+
+    from neuralatlas.implicit import PruneConfig, prune_implicit
+    from neuralatlas.io.provenance import ProvenanceError, resolve_input
+
+    surf, _, obj = fitted
+    cfg = PruneConfig(amount=0.5, rounds=1, steps=2)
+    assert resolve_input(surf.meta) == obj.resolve()
+    pruned, _ = prune_implicit(surf, cfg)                      # recorded path, digest matches: used
+    assert pruned.meta["pruning"]["from"] == str(obj.resolve())
+    assert pruned.meta["pruning"]["mesh_sha256"] == surf.meta["provenance"]["sha256"]
+
+    def crafted(**prov):
+        s = copy.copy(surf)
+        s.meta = copy.deepcopy(surf.meta)
+        s.meta["provenance"].update(prov)
+        return s
+
+    other = tmp_path / "other.obj"
+    shutil.copy(obj, other)
+    with open(other, "a") as f:
+        f.write("# changed\n")
+    cases = {
+        "SHA-256 differs": crafted(input=str(other)),
+        "is relative": crafted(input="../" + obj.name),
+        "no longer at": crafted(input=str(tmp_path / "gone.obj")),
+        "no SHA-256": crafted(sha256=None),
+        "no path": crafted(input=None),
+    }
+    for pattern, s in cases.items():
+        with pytest.raises(ProvenanceError, match=pattern) as e:
+            prune_implicit(s, cfg)
+        assert "--mesh" in str(e.value) and "\n" not in str(e.value)
+    # an explicit --mesh is the user's choice and is used as given
+    pruned, _ = prune_implicit(cases["SHA-256 differs"], cfg, mesh=str(obj))
+    assert pruned.meta["pruning"]["from"] == str(obj.resolve())

@@ -74,6 +74,7 @@ class ImplicitSurface:
         self.texture = texture
         self.charts = int(charts)
         self.meta = meta
+        self.source = ""          # the file it was loaded from, for messages
         for n in networks.values():
             n.eval()
 
@@ -193,6 +194,7 @@ class ImplicitSurface:
         except (KeyError, RuntimeError, ValueError, TypeError) as exc:
             raise FormatError(f"{path}: corrupted implicit surface ({exc.__class__.__name__}: "
                               f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
+        surf.source = str(path)
         return surf
 
 

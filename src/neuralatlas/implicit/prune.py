@@ -81,7 +81,13 @@ def prune_implicit(surface, config: Optional[PruneConfig] = None, *, mesh: Optio
                    threads: Optional[int] = 1, progress=None):
     """Prune an :class:`~neuralatlas.implicit.model.ImplicitSurface`; returns (pruned copy, per-round table).
 
-    mesh : the input mesh to retrain against (default: the path recorded in the surface's provenance).
+    mesh : the input mesh to retrain against. Default: the path recorded in the surface's provenance, used
+        only when the file there has the recorded SHA-256 (:func:`neuralatlas.io.provenance.resolve_input`).
+
+    Raises
+    ------
+    ProvenanceError
+        No ``mesh`` given and the recorded path is missing, relative, or holds another file.
     """
     from .config import ImplicitConfig
     from .model import ImplicitSurface, load_mesh_for_implicit, torch_threads
@@ -90,13 +96,23 @@ def prune_implicit(surface, config: Optional[PruneConfig] = None, *, mesh: Optio
 
     cfg = config or PruneConfig()
     say = progress or (lambda s: logger.info(s))
+    from ..io.provenance import resolve_input
+
     prov = surface.meta.get("provenance", {})
-    path = mesh or prov.get("input")
-    if not path or not Path(path).exists():
-        raise MeshError(f"pruning retrains against the input mesh, which is not at {path!r}; pass it with --mesh")
-    icfg = ImplicitConfig(**surface.meta["config"])
-    md, FUV, _ = load_mesh_for_implicit(path, texture=prov.get("texture"),
-                                        atlas=prov.get("atlas") if prov.get("atlas") in ("xatlas", "disk") else "auto")
+    prov = prov if isinstance(prov, dict) else {}
+    if mesh is not None:
+        path = Path(mesh)
+    else:
+        # a path read from the file is used only if the file there is the one the surface was fitted to
+        path = resolve_input(surface.meta, what="input mesh the surface was fitted to", option="--mesh",
+                             source=getattr(surface, "source", ""))
+    try:
+        icfg = ImplicitConfig(**surface.meta["config"])
+    except (KeyError, TypeError) as exc:
+        raise NeuralAtlasError(f"the implicit surface's config is unreadable ({exc.__class__.__name__}); "
+                               "refit it with this neuralatlas") from None
+    # the surface carries its own texture; a texture path recorded in the file is not followed
+    md, FUV, _ = load_mesh_for_implicit(path, atlas=prov.get("atlas") if prov.get("atlas") in ("xatlas", "disk") else "auto")
     V = (md.V - surface.center) / surface.scale
     F = md.F
     face_chart, K = uv_charts(F, FUV)
@@ -151,7 +167,8 @@ def prune_implicit(surface, config: Optional[PruneConfig] = None, *, mesh: Optio
                               final_ratio=icfg.lr_final_ratio, seed=seed + r, masks=masks, name=f"{name} retrain")
             measure(r, amount)
     meta = copy.deepcopy(surface.meta)
-    meta["pruning"] = {"config": cfg.to_dict(), "rounds": rows, "from": prov.get("input"), "seed": seed}
+    meta["pruning"] = {"config": cfg.to_dict(), "rounds": rows, "from": str(Path(path).resolve()),
+                       "mesh_sha256": md.sha256, "seed": seed}
     last = rows[-1]
     meta["metrics"] = {**meta.get("metrics", {}), **{k: last[k] for k in ("sdf_surface_error_rel", "chamfer_rel",
                                                                           "chart_accuracy", "uv_mae", "color_mae")}}
