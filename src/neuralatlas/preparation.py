@@ -12,12 +12,13 @@ import logging
 import platform
 import time
 from pathlib import Path
-from typing import Optional
+from contextlib import contextmanager
+from typing import Iterator, Optional
 
 import numpy as np
 
 from . import __version__
-from .errors import ParameterizationError
+from .errors import MeshError, ParameterizationError, TopologyError
 from .geometry.clean import clean_mesh, triangle_areas
 from .geometry.cut import cut_to_disk, seam_edges
 from .geometry.distortion import area_weighted_mean, conformal_distortion, flipped_triangles, symmetric_dirichlet
@@ -111,6 +112,17 @@ def _reorder(bnd: np.ndarray, bnd_uv: np.ndarray, F: np.ndarray) -> np.ndarray:
     return bnd_uv[[where[int(v)] for v in loop.tolist()]]
 
 
+@contextmanager
+def _naming(path) -> Iterator[None]:
+    """Prefix the file's name to a mesh error raised without it (every reader error names the file)."""
+    try:
+        yield
+    except (MeshError, TopologyError) as exc:
+        if str(exc).startswith(str(path)):
+            raise
+        raise type(exc)(f"{path}: {exc}") from None
+
+
 def prepare(path: str | Path, *, boundary: str = "circle", texture: str | Path | None = None,
             slim_iterations: int = 20, command: Optional[str] = None, cut_through=None) -> PreparedSurface:
     """Turn a mesh file into a prepared surface.
@@ -156,7 +168,8 @@ def prepare(path: str | Path, *, boundary: str = "circle", texture: str | Path |
     t = t0
     mesh = read_mesh(path, texture=texture)
     t = lap("read", t)
-    cleaned = clean_mesh(mesh.V, mesh.F)
+    with _naming(path):
+        cleaned = clean_mesh(mesh.V, mesh.F)
     t = lap("clean", t)
     top_before = topology_report(cleaned.F)
     c, cut_edges = (None, None)
@@ -164,7 +177,8 @@ def prepare(path: str | Path, *, boundary: str = "circle", texture: str | Path |
         if boundary != "circle":
             raise ParameterizationError("--cut-through works with the circle boundary")
         c, cut_edges = _cut_through(cleaned, top_before, cut_through, mesh.notes)
-    cut = cut_to_disk(cleaned.V, cleaned.F, cut_edges=cut_edges)
+    with _naming(path):
+        cut = cut_to_disk(cleaned.V, cleaned.F, cut_edges=cut_edges)
     if cut_edges is not None:
         cut.method = f"shortest paths through {len(c)} keypoints"
     t = lap("cut", t)

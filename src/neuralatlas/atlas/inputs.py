@@ -163,18 +163,26 @@ def _read_ply_points(path: Path):
             t = line.decode("ascii", "replace").split()
             if not t:
                 continue
-            if t[0] == "format":
+            if t[0] == "format" and len(t) >= 2:
                 fmt = t[1]
             elif t[0] == "element":
+                if len(t) != 3 or not t[2].isdigit():
+                    raise MeshError(f"{path}: bad PLY header line {' '.join(t)[:60]!r} (expected 'element NAME COUNT')")
                 cur = [t[1], int(t[2]), []]
                 elements.append(cur)
             elif t[0] == "property" and cur is not None:
+                if len(t) < (5 if t[1:2] == ["list"] else 3):
+                    raise MeshError(f"{path}: bad PLY header line {' '.join(t)[:60]!r}")
                 if t[1] == "list":
                     cur[2].append((t[4], None))
+                elif t[1] not in _PLY_TYPES:
+                    raise MeshError(f"{path}: unknown PLY property type {t[1][:20]!r}")
                 else:
                     cur[2].append((t[2], t[1]))
             elif t[0] == "end_header":
                 break
+        if any(e[0] in ("tristrips", "strip", "strips") for e in elements):
+            raise MeshError(f"{path}: PLY triangle strips are not supported; save the mesh with a 'face' element")
         if any(e[0] == "face" and e[1] > 0 for e in elements):
             return None
         if not elements or elements[0][0] != "vertex":
@@ -183,13 +191,25 @@ def _read_ply_points(path: Path):
         if any(tp is None for _, tp in props):
             raise MeshError(f"{path}: list properties on vertices are not supported")
         names = [p for p, _ in props]
+        if len(set(names)) != len(names) or not all(k in names for k in "xyz"):
+            raise MeshError(f"{path}: PLY vertices need distinct properties x y z (found {' '.join(names)[:60]})")
         if fmt == "ascii":
-            A = np.loadtxt(f, max_rows=n, ndmin=2)
+            try:
+                A = np.loadtxt(f, max_rows=n, ndmin=2)
+            except ValueError as exc:
+                raise MeshError(f"{path}: bad PLY vertex data ({str(exc).splitlines()[0][:80]})") from None
+            if A.shape[0] < n or A.shape[1] != len(names):
+                raise MeshError(f"{path}: the PLY body has {A.shape[0]} vertex rows of {A.shape[1]} values, "
+                                f"the header promises {n} of {len(names)} (truncated?)")
             cols = {p: A[:, k] for k, p in enumerate(names)}
         elif fmt in ("binary_little_endian", "binary_big_endian"):
             end = "<" if fmt == "binary_little_endian" else ">"
             dt = np.dtype([(p, end + _PLY_TYPES[tp]) for p, tp in props])
-            A = np.frombuffer(f.read(n * dt.itemsize), dtype=dt, count=n)
+            buf = f.read(n * dt.itemsize)
+            if len(buf) < n * dt.itemsize:
+                raise MeshError(f"{path}: the PLY body is truncated ({len(buf)} bytes of vertex data, the header "
+                                f"promises {n} vertices of {dt.itemsize} bytes)")
+            A = np.frombuffer(buf, dtype=dt, count=n)
             cols = {p: A[p].astype(np.float64) for p in names}
         else:
             raise MeshError(f"{path}: unknown PLY format {fmt!r}")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -71,6 +72,95 @@ def _ply_header(path: Path) -> str:
         head = f.read(4096)
     end = head.find(b"end_header")
     return head[: end if end >= 0 else len(head)].decode("latin-1", "replace")
+
+
+_INDENTED_FACE = re.compile(rb"^[ \t]+f[ \t]", re.M)
+
+
+def _obj_faces_suspect(data: bytes) -> bool:
+    """Cheap vectorised test: could a face line hold an index 0, a negative or non-numeric index, or < 3 corners?
+
+    False positives only cost the exact line-by-line scan of :func:`_check_obj_faces`.
+    """
+    if _INDENTED_FACE.search(data):
+        return True
+    a = np.frombuffer(data, dtype=np.uint8)
+    if a.size == 0:
+        return False
+    nl = a == 10
+    starts = np.concatenate([[0], np.flatnonzero(nl[:-1]) + 1])
+    nxt = np.minimum(starts + 1, a.size - 1)
+    is_face = (a[starts] == ord("f")) & ((a[nxt] == 32) | (a[nxt] == 9)) & (starts + 1 < a.size)
+    if not is_face.any():
+        return False
+    line = np.cumsum(nl) - nl                      # line number of every byte (a newline belongs to its line)
+    body = is_face[line]
+    body[starts[is_face]] = False                  # the 'f' itself
+    c = a[body]
+    if c.size == 0:
+        return True
+    ws = (c == 32) | (c == 9) | (c == 13) | (c == 10)
+    digit = (c >= 48) & (c <= 57)
+    if not (ws | digit | (c == 47)).all():         # '-', '#', letters, ...
+        return True
+    prev = np.concatenate([[32], c[:-1]])
+    prev_sep = (prev == 32) | (prev == 9) | (prev == 47) | (prev == 10) | (prev == 13)
+    if ((c == 48) & prev_sep).any():               # a slot starting with 0 (0, 00, 0/.., or 012)
+        return True
+    tok_start = ~ws & ((prev == 32) | (prev == 9) | (prev == 10) | (prev == 13))
+    lid = line[body]
+    per_line = np.bincount(lid[tok_start], minlength=int(line[-1]) + 1)[np.flatnonzero(is_face)]
+    return bool((per_line < 3).any())
+
+
+def _check_obj_faces(path: Path, *, force: bool = False) -> None:
+    """Refuse face lines that trimesh would read silently wrong, naming the file and line.
+
+    OBJ indices are 1-based (``f 0 ...`` is invalid; trimesh would take vertex −1), negative ones count back
+    from the last vertex defined so far, and a face has at least 3 corners.
+    """
+    nv = nvt = nvn = 0
+    top = [(0, 0), (0, 0), (0, 0)]           # largest positive index per slot and its line
+    with open(path, "rb") as f:
+        data = f.read()
+    if not force and not _obj_faces_suspect(data):     # fast path: no 0, negative, non-numeric index or short face
+        return
+    for ln, raw in enumerate(data.split(b"\n"), 1):
+        line = raw.strip()
+        if not line:
+            continue
+        head = line[:3]
+        if head.startswith(b"v "):
+            nv += 1
+            continue
+        if head.startswith(b"vt"):
+            nvt += 1
+            continue
+        if head.startswith(b"vn"):
+            nvn += 1
+            continue
+        if not (line.startswith(b"f ") or line.startswith(b"f\t")):
+            continue
+        corners = line.split(b"#", 1)[0].split()[1:]
+        if len(corners) < 3:
+            raise MeshError(f"{path}:{ln}: a face needs at least 3 vertices, got {len(corners)}")
+        for c in corners:
+            for slot, (part, count, what) in enumerate(zip(c.split(b"/"), (nv, nvt, nvn), ("vertex", "uv", "normal"))):
+                if not part and slot > 0:
+                    continue
+                try:
+                    k = int(part)
+                except ValueError:
+                    raise MeshError(f"{path}:{ln}: bad face index {c.decode('latin-1')!r}") from None
+                if k == 0:
+                    raise MeshError(f"{path}:{ln}: {what} index 0 in a face; OBJ indices start at 1")
+                if k < 0 and -k > count:
+                    raise MeshError(f"{path}:{ln}: {what} index {k} refers before the first {what}")
+                if k > top[slot][0]:
+                    top[slot] = (k, ln)
+    for (k, ln), count, what in zip(top, (nv, nvt, nvn), ("vertex", "uv", "normal")):
+        if k > count:
+            raise MeshError(f"{path}:{ln}: {what} index {k} out of range (the file has {count} {what} lines)")
 
 
 def _load_image(path: Path) -> np.ndarray:
@@ -144,9 +234,14 @@ def read_mesh(path: str | Path, *, texture: str | Path | None = None) -> MeshDat
         if "element face" not in header:
             raise MeshError(f"{path}: the PLY file has no faces (a point cloud?); a triangle mesh is required")
 
+    if ext == ".obj":
+        _check_obj_faces(path)
+
     try:
         loaded = trimesh.load(path, process=False, maintain_order=True)
     except Exception as exc:
+        if ext == ".obj":
+            _check_obj_faces(path, force=True)     # a message with the line, where the faces are the cause
         msg = str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__
         raise MeshError(f"{path}: cannot parse as {ext[1:].upper()} ({msg})") from None
 

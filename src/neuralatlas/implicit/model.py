@@ -221,6 +221,11 @@ def load_mesh_for_implicit(path: str | Path, *, texture: str | Path | None = Non
     if atlas not in ATLAS_SOURCES:
         raise NeuralAtlasError(f"unknown atlas source {atlas!r}; choose one of {', '.join(ATLAS_SOURCES)}")
     mesh = read_mesh(path, texture=texture)
+    cr = np.cross(mesh.V[mesh.F[:, 1]] - mesh.V[mesh.F[:, 0]], mesh.V[mesh.F[:, 2]] - mesh.V[mesh.F[:, 0]])
+    area = np.linalg.norm(cr, axis=1)
+    if not (area > 0).any() or not np.isfinite(area).all():
+        raise MeshError(f"{path}: every triangle has zero area" if np.isfinite(area).all()
+                        else f"{path}: coordinates too large (triangle areas overflow)")
     if mesh.FUV is not None and atlas in ("auto", "file"):
         return mesh, mesh.FUV, "file"
     if atlas == "file":
