@@ -244,7 +244,7 @@ def load_mesh_for_implicit(path: str | Path, *, texture: str | Path | None = Non
 
 def fit_implicit(mesh_path: str | Path, config: Optional[ImplicitConfig] = None, *, texture: str | Path | None = None,
                  atlas: str = "auto", seed: int = 0, threads: Optional[int] = 1, command: Optional[str] = None,
-                 progress=None) -> ImplicitSurface:
+                 progress=None, device="cpu") -> ImplicitSurface:
     """Fit the OverfitSDF network, the chart classifier, the UV net and (optionally) both baselines.
 
     Parameters
@@ -255,15 +255,22 @@ def fit_implicit(mesh_path: str | Path, config: Optional[ImplicitConfig] = None,
     atlas : "auto" | "file" | "xatlas" | "disk" (see :func:`load_mesh_for_implicit`).
     threads : torch threads during the fit (1 is fastest for these small networks on a shared CPU).
     progress : optional callable(str) told about each stage.
+    device : str or torch.device where the networks train ("cpu" default, "cuda", "auto"; see
+        :func:`neuralatlas.device.resolve_device`). Sampling, evaluation and the returned networks are on the CPU;
+        the initial weights and batches are drawn on the CPU, so only the arithmetic differs between devices.
+        With ``config.steps`` set, two CPU runs with the same seed give bit-identical networks.
 
     Raises
     ------
-    MeshError, ParameterizationError
+    MeshError, ParameterizationError, DeviceError (CUDA asked for and not available)
     """
     from .sdf import check_sign, evaluate_sdf, fit_sdf, importance_samples, unit_ball_frame
     from .uv import (chart_samples, default_texture, evaluate_texture_nets, fit_classifier, fit_color_net,
                      fit_uv_net, uv_charts)
 
+    from ..device import resolve_device
+
+    dev = resolve_device(device)
     cfg = config or _preset("fast")
     say = progress or (lambda s: logger.info(s))
     t0 = time.perf_counter()
@@ -298,22 +305,24 @@ def fit_implicit(mesh_path: str | Path, config: Optional[ImplicitConfig] = None,
         say("fitting the SDF network")
         net, info = fit_sdf(samples, hidden=cfg.sdf_hidden, layers=cfg.sdf_layers, activation=cfg.sdf_activation,
                             lr=cfg.sdf_lr, batch=cfg.sdf_batch, budget_s=share("sdf"), steps=cfg.steps,
-                            final_ratio=cfg.lr_final_ratio, seed=seed)
+                            final_ratio=cfg.lr_final_ratio, seed=seed, device=dev)
         networks["sdf"], archs["sdf"], training["sdf"] = net, {"hidden": cfg.sdf_hidden, "layers": cfg.sdf_layers,
                                                                "activation": cfg.sdf_activation}, info
         say("fitting the chart classifier")
         networks["classifier"], archs["classifier"], training["classifier"] = fit_classifier(
-            train_s, K, cfg, budget_s=share("classifier"), seed=seed)
+            train_s, K, cfg, budget_s=share("classifier"), seed=seed, device=dev)
         say("fitting the chart-conditioned UV net")
-        networks["uv"], archs["uv"], training["uv"] = fit_uv_net(train_s, K, cfg, budget_s=share("uv"), seed=seed)
+        networks["uv"], archs["uv"], training["uv"] = fit_uv_net(train_s, K, cfg, budget_s=share("uv"), seed=seed, device=dev)
         if cfg.baselines:
             say("fitting the OverfitColor baseline")
             networks["color"], archs["color"], training["color"] = fit_color_net(
-                train_s, cfg, budget_s=share("color"), seed=seed)
+                train_s, cfg, budget_s=share("color"), seed=seed, device=dev)
             say("fitting the single UV net baseline")
             networks["single_uv"], archs["single_uv"], training["single_uv"] = fit_uv_net(
-                train_s, 0, cfg, budget_s=share("single_uv"), seed=seed)
+                train_s, 0, cfg, budget_s=share("single_uv"), seed=seed, device=dev)
         fit_seconds = time.perf_counter() - t0
+        for net in networks.values():
+            net.cpu()
         say("evaluating")
         geo = evaluate_sdf(networks["sdf"], V, F, points=cfg.eval_points, mc_resolution=cfg.mc_resolution, seed=seed + 1)
         tx = evaluate_texture_nets(eval_s, tex_for_metrics, classifier=networks["classifier"], uv_net=networks["uv"],
@@ -329,7 +338,7 @@ def fit_implicit(mesh_path: str | Path, config: Optional[ImplicitConfig] = None,
     surf.meta = {"summary": {k: metrics[k] for k in ("sdf_surface_error_rel", "chamfer_rel", "chart_accuracy",
                                                       "uv_mae", "color_mae", "bytes", "input_bytes")},
                  "metrics": metrics, "config": cfg.to_dict(), "training": training,
-                 "seconds": {"prepare": round(prep_s, 3), "fit": round(fit_seconds, 3)},
+                 "seconds": {"prepare": round(prep_s, 3), "fit": round(fit_seconds, 3)}, "device": str(dev),
                  "texture_is_default": tex is None,
                  "provenance": {"input": str(Path(mesh_path).resolve()), "sha256": mesh.sha256,
                                 "texture": mesh.texture_source, "atlas": atlas_source, "seed": seed,

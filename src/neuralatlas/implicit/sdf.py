@@ -136,12 +136,15 @@ def train_network(model: torch.nn.Module, loss_fn: Callable[[torch.Tensor], torc
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     sched = StepBudget(steps=steps, budget_s=budget_s, final_ratio=final_ratio)
     params = dict(model.named_parameters())
+    dev = next(iter(params.values())).device if params else torch.device("cpu")
     step, ema = 0, None
     model.train()
     while not sched.done(step):
         for g in opt.param_groups:
             g["lr"] = lr * sched.scale(step)
-        idx = torch.randint(0, n, (min(batch, n),), generator=gen)
+        idx = torch.randint(0, n, (min(batch, n),), generator=gen)   # drawn on the CPU: the same on every device
+        if dev.type != "cpu":
+            idx = idx.to(dev)
         loss = loss_fn(idx)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -162,14 +165,19 @@ def train_network(model: torch.nn.Module, loss_fn: Callable[[torch.Tensor], torc
 
 def fit_sdf(samples: SDFSamples, *, hidden: int = 32, layers: int = 8, activation: str = "relu", lr: float = 5e-4,
             batch: int = 8192, budget_s: float = 60.0, steps: Optional[int] = None, final_ratio: float = 0.05,
-            seed: int = 0):
-    """Fit an :class:`SDFNet` to samples with the L1 loss |SDF(p) − f_θ(p)|. Returns (net, training info)."""
+            seed: int = 0, device=None):
+    """Fit an :class:`SDFNet` to samples with the L1 loss |SDF(p) − f_θ(p)|. Returns (net, training info).
+
+    device : where to train (default the CPU); the network is initialised on the CPU first, so a seed gives
+        the same initial weights on every device. The returned network stays on ``device``.
+    """
     from .networks import SDFNet
 
+    dev = torch.device("cpu") if device is None else torch.device(device)
     torch.manual_seed(seed)
-    net = SDFNet(hidden=hidden, layers=layers, activation=activation)
-    P = torch.from_numpy(samples.points)
-    D = torch.from_numpy(samples.sdf)
+    net = SDFNet(hidden=hidden, layers=layers, activation=activation).to(dev)
+    P = torch.from_numpy(samples.points).to(dev)
+    D = torch.from_numpy(samples.sdf).to(dev)
 
     def loss(idx):
         return (net(P[idx]) - D[idx]).abs().mean()

@@ -98,10 +98,10 @@ def sphere_trace(f: Callable[[torch.Tensor], torch.Tensor], origins: torch.Tenso
     sq = torch.sqrt(disc.clamp_min(0))
     t = (-b - sq).clamp_min(0)
     t_far = -b + sq
-    hit = torch.zeros(n, dtype=torch.bool)
+    hit = torch.zeros(n, dtype=torch.bool, device=origins.device)
     active = torch.nonzero(inside).squeeze(1)
     steps = 0
-    last = torch.full((n,), float("inf"))
+    last = torch.full((n,), float("inf"), device=origins.device)
     with torch.no_grad():
         for steps in range(1, max_steps + 1):
             if active.numel() == 0:
@@ -151,7 +151,7 @@ def _gradient(fn, p: torch.Tensor, chunk: int = 65536) -> torch.Tensor:
             y = fn(q)
             (g,) = torch.autograd.grad(y.sum(), q)
         out.append(g)
-    return torch.cat(out) if out else torch.zeros(0, 3)
+    return torch.cat(out) if out else torch.zeros(0, 3, device=p.device)
 
 
 def _tangent_frames(uv_net, p: torch.Tensor, chart: torch.Tensor, n: torch.Tensor, chunk: int = 32768):
@@ -165,7 +165,8 @@ def _tangent_frames(uv_net, p: torch.Tensor, chart: torch.Tensor, n: torch.Tenso
             (gu,) = torch.autograd.grad(uv[:, 0].sum(), q, retain_graph=True)
             (gv,) = torch.autograd.grad(uv[:, 1].sum(), q)
         nn_ = n[i:i + chunk]
-        a = torch.where((nn_[:, :1].abs() < 0.9), torch.tensor([[1.0, 0, 0]]), torch.tensor([[0, 1.0, 0]]))
+        a = torch.where((nn_[:, :1].abs() < 0.9), torch.tensor([[1.0, 0, 0]], device=p.device),
+                        torch.tensor([[0, 1.0, 0]], device=p.device))
         e1 = torch.nn.functional.normalize(a - (a * nn_).sum(-1, keepdim=True) * nn_, dim=-1)
         e2 = torch.cross(nn_, e1, dim=-1)
         A = torch.stack([torch.stack([(gu * e1).sum(-1), (gu * e2).sum(-1)], -1),
@@ -176,6 +177,8 @@ def _tangent_frames(uv_net, p: torch.Tensor, chart: torch.Tensor, n: torch.Tenso
                            torch.stack([-A[:, 1, 0], A[:, 0, 0]], -1)], -2) / det[:, None, None]
         Pu.append(e1 * inv[:, 0, 0, None] + e2 * inv[:, 1, 0, None])
         Pv.append(e1 * inv[:, 0, 1, None] + e2 * inv[:, 1, 1, None])
+    if not Pu:
+        return torch.zeros(0, 3, device=p.device), torch.zeros(0, 3, device=p.device)
     return torch.cat(Pu), torch.cat(Pv)
 
 
@@ -192,11 +195,13 @@ def perturb_normals(n: torch.Tensor, Pu: torch.Tensor, Pv: torch.Tensor, ts: tor
 
 
 def _shade(albedo: torch.Tensor, n: torch.Tensor, light: np.ndarray) -> torch.Tensor:
-    l = torch.from_numpy(light.astype(np.float32))
+    l = torch.from_numpy(light.astype(np.float32)).to(albedo.device)
     return albedo * (0.25 + 0.75 * (n @ l).clamp_min(0))[:, None]
 
 
 def _finish(camera: Camera, hit: torch.Tensor, colors: torch.Tensor, uv, chart, normal, seconds, steps):
+    cpu = lambda x: None if x is None else x.cpu()   # noqa: E731
+    hit, colors, uv, chart, normal = cpu(hit), cpu(colors), cpu(uv), cpu(chart), cpu(normal)
     H, W = camera.height, camera.width
     img = torch.full((H * W, 3), BACKGROUND)
     img[hit] = colors.clamp(0, 1)
@@ -216,7 +221,7 @@ def _finish(camera: Camera, hit: torch.Tensor, colors: torch.Tensor, uv, chart, 
 
 def render(surface, *, camera: Optional[Camera] = None, view=(30.0, 15.0), size=(512, 512),
            texture: Optional[np.ndarray] = None, normal_map: Optional[np.ndarray] = None, mode: str = "ours",
-           threads: Optional[int] = None) -> RenderResult:
+           threads: Optional[int] = None, device="cpu") -> RenderResult:
     """Sphere-trace an :class:`~neuralatlas.implicit.model.ImplicitSurface`.
 
     Parameters
@@ -226,7 +231,11 @@ def render(surface, *, camera: Optional[Camera] = None, view=(30.0, 15.0), size=
     normal_map : (H, W, 3) uint8 tangent-space normal map (rgb = (n + 1)/2) in the same atlas.
     mode : "ours" (texture at the uv of classifier + UV net), "single_uv" and "overfit_color" (baselines),
         "normals" (normal-shaded albedo 1), "shape" (grey).
+    device : str or torch.device to trace on ("cpu" default, "cuda", "auto"; :func:`neuralatlas.device.resolve_device`).
+        The surface's networks are copied there; the result is on the CPU.
     """
+    from ..device import resolve_device
+
     from .model import torch_threads
     from .uv import default_texture, texture_lookup
 
@@ -246,10 +255,19 @@ def render(surface, *, camera: Optional[Camera] = None, view=(30.0, 15.0), size=
     if normal_map is not None:
         nmap_t = torch.from_numpy(np.ascontiguousarray(check_image(normal_map, what="normal map")[..., :3])).float()
         nmap_t = nmap_t / 255.0 * 2 - 1
-    sdf = surface.networks["sdf"]
+    dev = resolve_device(device)
+    nets = surface.networks
+    if dev.type != "cpu":
+        import copy
+
+        nets = {k: copy.deepcopy(v).to(dev) for k, v in nets.items()}
+        tex_t = tex_t.to(dev)
+        nmap_t = None if nmap_t is None else nmap_t.to(dev)
+    sdf = nets["sdf"]
     t0 = time.perf_counter()
     with torch_threads(threads):
         o, d = camera.rays()
+        o, d = o.to(dev), d.to(dev)
         t, hit, steps = sphere_trace(sdf, o, d)
         p = o[hit] + t[hit, None] * d[hit]
         n = torch.nn.functional.normalize(_gradient(sdf, p), dim=-1)
@@ -258,22 +276,22 @@ def render(surface, *, camera: Optional[Camera] = None, view=(30.0, 15.0), size=
             if mode == "ours":
                 from .uv import predict_uv
 
-                chart, uv = predict_uv(surface.networks["classifier"], surface.networks["uv"], p)
+                chart, uv = predict_uv(nets["classifier"], nets["uv"], p)
                 albedo = texture_lookup(tex_t, uv)
             elif mode == "single_uv":
-                uv = surface.networks["single_uv"](p)
+                uv = nets["single_uv"](p)
                 albedo = texture_lookup(tex_t, uv)
             elif mode == "overfit_color":
-                albedo = surface.networks["color"](p).clamp(0, 1)
+                albedo = nets["color"](p).clamp(0, 1)
             elif mode == "normals":
                 albedo = 0.5 * (n + 1)
             else:
-                albedo = torch.full((p.shape[0], 3), 0.8)
+                albedo = torch.full((p.shape[0], 3), 0.8, device=p.device)
         if nmap_t is not None:
             if mode != "ours":
                 raise NeuralAtlasError("normal mapping needs the UV map (mode 'ours')")
-            Pu, Pv = _tangent_frames(surface.networks["uv"], p, chart, n)
-            n = perturb_normals(n, Pu, Pv, texture_lookup(nmap_t, uv) if p.shape[0] else torch.zeros(0, 3))
+            Pu, Pv = _tangent_frames(nets["uv"], p, chart, n)
+            n = perturb_normals(n, Pu, Pv, texture_lookup(nmap_t, uv) if p.shape[0] else torch.zeros(0, 3, device=p.device))
         col = albedo if mode == "normals" else _shade(albedo, n, camera.light())
     return _finish(camera, hit, col, uv, chart, n, time.perf_counter() - t0, steps)
 

@@ -129,7 +129,7 @@ def _texture_tensor(texture) -> torch.Tensor:
 
 def texture_lookup(texture, uv: torch.Tensor) -> torch.Tensor:
     """Bilinear texture colours (N, 3) in [0, 1] at uv (N, 2); texture (H, W, C) uint8 (OBJ convention: v up)."""
-    tex = _texture_tensor(texture).permute(2, 0, 1)[None]      # (1, 3, H, W)
+    tex = _texture_tensor(texture).to(uv.device).permute(2, 0, 1)[None]      # (1, 3, H, W)
     grid = torch.stack([2 * uv[:, 0] - 1, 1 - 2 * uv[:, 1]], dim=-1)[None, None]   # (1, 1, N, 2)
     out = torch.nn.functional.grid_sample(tex, grid.to(tex.dtype), mode="bilinear", padding_mode="border",
                                           align_corners=False)
@@ -218,30 +218,33 @@ def _arch(cfg, **extra) -> dict:
             **extra}
 
 
-def fit_classifier(samples: ChartSamples, charts: int, cfg, *, budget_s: float, seed: int = 0):
+def fit_classifier(samples: ChartSamples, charts: int, cfg, *, budget_s: float, seed: int = 0, device=None):
     """p → chart with cross-entropy. Returns (net, arch, info)."""
     from .networks import ChartClassifier
     from .sdf import train_network
 
     torch.manual_seed(seed)
     arch = _arch(cfg, charts=charts)
-    net = ChartClassifier(**arch)
-    P, C = torch.from_numpy(samples.points), torch.from_numpy(samples.chart)
+    dev = torch.device("cpu") if device is None else torch.device(device)
+    net = ChartClassifier(**arch).to(dev)
+    P, C = torch.from_numpy(samples.points).to(dev), torch.from_numpy(samples.chart).to(dev)
     info = train_network(net, lambda i: torch.nn.functional.cross_entropy(net(P[i]), C[i]), P.shape[0],
                          lr=cfg.uv_lr, batch=cfg.uv_batch, budget_s=budget_s, steps=cfg.steps,
                          final_ratio=cfg.lr_final_ratio, seed=seed, name="classifier")
     return net, arch, info
 
 
-def fit_uv_net(samples: ChartSamples, charts: int, cfg, *, budget_s: float, seed: int = 0):
+def fit_uv_net(samples: ChartSamples, charts: int, cfg, *, budget_s: float, seed: int = 0, device=None):
     """(p, chart) → uv with the L1 loss (``charts=0``: the single UV net). Returns (net, arch, info)."""
     from .networks import ChartUVNet
     from .sdf import train_network
 
     torch.manual_seed(seed)
     arch = _arch(cfg, charts=charts)
-    net = ChartUVNet(**arch)
-    P, C, UV = (torch.from_numpy(samples.points), torch.from_numpy(samples.chart), torch.from_numpy(samples.uv))
+    dev = torch.device("cpu") if device is None else torch.device(device)
+    net = ChartUVNet(**arch).to(dev)
+    P, C, UV = (torch.from_numpy(samples.points).to(dev), torch.from_numpy(samples.chart).to(dev),
+                torch.from_numpy(samples.uv).to(dev))
 
     def loss(i):
         return (net(P[i], C[i] if charts else None) - UV[i]).abs().mean()
@@ -251,7 +254,7 @@ def fit_uv_net(samples: ChartSamples, charts: int, cfg, *, budget_s: float, seed
     return net, arch, info
 
 
-def fit_color_net(samples: ChartSamples, cfg, *, budget_s: float, seed: int = 0):
+def fit_color_net(samples: ChartSamples, cfg, *, budget_s: float, seed: int = 0, device=None):
     """OverfitColor: p → rgb with the L1 loss. Returns (net, arch, info)."""
     from .networks import ColorNet
     from .sdf import train_network
@@ -260,8 +263,9 @@ def fit_color_net(samples: ChartSamples, cfg, *, budget_s: float, seed: int = 0)
         raise ValueError("samples carry no colours")
     torch.manual_seed(seed)
     arch = _arch(cfg)
-    net = ColorNet(**arch)
-    P, RGB = torch.from_numpy(samples.points), torch.from_numpy(samples.color)
+    dev = torch.device("cpu") if device is None else torch.device(device)
+    net = ColorNet(**arch).to(dev)
+    P, RGB = torch.from_numpy(samples.points).to(dev), torch.from_numpy(samples.color).to(dev)
     info = train_network(net, lambda i: (net(P[i]) - RGB[i]).abs().mean(), P.shape[0], lr=cfg.uv_lr,
                          batch=cfg.uv_batch, budget_s=budget_s, steps=cfg.steps, final_ratio=cfg.lr_final_ratio,
                          seed=seed, name="color")
@@ -278,7 +282,7 @@ def predict_uv(classifier, uv_net, points: torch.Tensor, *, chunk: int = 65536) 
             charts.append(c)
             uvs.append(uv_net(p, c))
     if not charts:
-        return torch.zeros(0, dtype=torch.int64), torch.zeros(0, 2)
+        return torch.zeros(0, dtype=torch.int64, device=points.device), torch.zeros(0, 2, device=points.device)
     return torch.cat(charts), torch.cat(uvs)
 
 
