@@ -32,7 +32,23 @@ def __getattr__(name):  # lazy: importing neuralatlas does no work
 
 
 def load(path):
-    """Load any neuralatlas result file, dispatching on the ``kind`` recorded in it."""
+    """Load any neuralatlas result file, dispatching on the ``kind`` recorded in it.
+
+    Raises :class:`~neuralatlas.errors.FormatError` (one line, naming the file) for anything that is not a
+    well-formed neuralatlas file, including crafted metadata that a kind's reader does not expect.
+    """
+    from .errors import FormatError, NeuralAtlasError
+
+    try:
+        return _load(path)
+    except NeuralAtlasError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError, RuntimeError) as exc:
+        raise FormatError(f"{path}: corrupted file ({exc.__class__.__name__}: "
+                          f"{str(exc).splitlines()[0][:80] if str(exc) else ''})") from None
+
+
+def _load(path):
     from .io.npzfile import read_meta
     from .errors import FormatError
 

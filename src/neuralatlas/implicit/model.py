@@ -269,6 +269,7 @@ def fit_implicit(mesh_path: str | Path, config: Optional[ImplicitConfig] = None,
                      fit_uv_net, uv_charts)
 
     from ..device import resolve_device
+    from ..seeding import reproducible
 
     dev = resolve_device(device)
     cfg = config or _preset("fast")
@@ -287,7 +288,7 @@ def fit_implicit(mesh_path: str | Path, config: Optional[ImplicitConfig] = None,
     if cfg.baselines:
         shares.update({"color": cfg.share_color, "single_uv": cfg.share_single_uv})
     training: dict = {}
-    with torch_threads(threads):
+    with torch_threads(threads), reproducible(seed):
         say(f"sampling {cfg.sdf_points} importance samples from {cfg.sdf_points * cfg.sdf_oversample} uniform points")
         samples = importance_samples(V, F, cfg.sdf_points, beta=cfg.beta, oversample=cfg.sdf_oversample,
                                      surface_fraction=cfg.sdf_surface_fraction, seed=seed)

@@ -15,9 +15,11 @@ Presets (:data:`PRESETS`, :func:`preset`):
 * ``paper``: ten residual blocks of 256 Softplus units, RMSProp (lr 1e-4,
   momentum 0.9), cosine schedule, stop when the gradient norm < 0.1.
 
-A budget in seconds is turned into a step count after a short calibration,
-so the learning-rate schedule depends only on the step; ``steps=`` makes a
-run exactly reproducible under a seed.
+A budget in seconds stops the fit when the time is spent (the schedule
+follows the elapsed time, :mod:`neuralatlas.maps.schedule`), so it is not
+repeatable; ``steps=`` makes a run bit-reproducible under a seed on the same
+device (:mod:`neuralatlas.seeding`, docs/reproducibility.md). Checkpoints
+record the SHA-256 of their surface and their config (:func:`check_checkpoint`).
 """
 from __future__ import annotations
 
@@ -33,6 +35,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import torch
 
+from ..device import resolve_device
 from ..diffgeo import normals
 from ..errors import FormatError, NeuralAtlasError
 from ..io.npzfile import read_npz, write_npz
@@ -40,7 +43,7 @@ from ..prepared import PreparedSurface
 from .presets import named_preset
 from .schedule import StepBudget
 from .networks import FeatureGridMLP, GridConfig, ResidualConfig, build_network
-from .surface_map import NeuralSurfaceMap, default_device
+from .surface_map import NeuralSurfaceMap
 
 __all__ = ["FitConfig", "PRESETS", "preset", "fit_surface_map", "check_checkpoint", "surface_sha256",
            "warm_start_direct_grid", "SurfaceSampler",
@@ -349,7 +352,8 @@ def fit_surface_map(surface: PreparedSurface, config: Optional[FitConfig] = None
     seed
         Seeds the initialisation and the sampler.
     device
-        ``"cuda"``, ``"cpu"``; default CUDA when available.
+        ``"cuda"``, ``"cpu"``, ``"auto"`` or a torch.device; default (None) CUDA when available
+        (:func:`neuralatlas.device.resolve_device`; CUDA asked for without it is a DeviceError).
     progress
         Show a progress bar (loss, ETA) on stderr.
     checkpoint, checkpoint_every_s
@@ -369,11 +373,23 @@ def fit_surface_map(surface: PreparedSurface, config: Optional[FitConfig] = None
     NeuralAtlasError
         Unknown options, or the loss became NaN/inf.
     """
+    from ..seeding import reproducible
+
+    with reproducible(seed):
+        return _fit_surface_map(surface, config, seed=seed, device=device, progress=progress, checkpoint=checkpoint,
+                                checkpoint_every_s=checkpoint_every_s, resume=resume, callback=callback)
+
+
+def _fit_surface_map(surface: PreparedSurface, config: Optional[FitConfig] = None, *, seed: int = 0,
+                    device: str | torch.device | None = None, progress: bool = False,
+                    checkpoint: str | Path | None = None, checkpoint_every_s: float = 30.0,
+                    resume: str | Path | None = None,
+                    callback: Optional[Callable[[int, torch.nn.Module], None]] = None) -> NeuralSurfaceMap:
     config = config or preset("fast")
     digest = surface_sha256(surface) if (checkpoint is not None or resume is not None) else None
     if resume is not None:
         check_checkpoint(resume, surface, config)      # refuse another surface's checkpoint before any work
-    dev = torch.device(device) if device is not None else default_device()
+    dev = resolve_device(device)          # None/"auto": CUDA when available; a one-line DeviceError otherwise
     torch.manual_seed(seed)
     t0 = time.perf_counter()
     net = _build(config, surface).to(dev)

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from ..diffgeo import conformal_energy, fold_barrier, relative_metric, symmetric_dirichlet
-from ..errors import NeuralAtlasError
+from ..errors import FormatError, NeuralAtlasError
 from ..geometry.distortion import conformal_distortion, flipped_triangles, symmetric_dirichlet as pl_sym_dirichlet
 from ..geometry.clean import triangle_areas
 from ..geometry.parameterize import SQUARE_HALF_SIDE, slim_refine
@@ -237,9 +237,15 @@ class NeuralParameterization:
     @classmethod
     def load(cls, path: str | Path) -> "NeuralParameterization":
         arrays, meta = read_npz(path, kind=cls.KIND, max_version=1)
-        h = ResidualPlanarMap(PlanarMapConfig(**meta["config"]["network"]))
-        h.load_state_dict({k[6:]: torch.from_numpy(np.array(v)) for k, v in arrays.items() if k.startswith("param/")})
-        return cls(h, arrays["UV"], meta)
+        try:
+            h = ResidualPlanarMap(PlanarMapConfig(**meta["config"]["network"]))
+            h.load_state_dict({k[6:]: torch.from_numpy(np.array(v)) for k, v in arrays.items()
+                               if k.startswith("param/")})
+            UV = arrays["UV"]
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
+            raise FormatError(f"{path}: corrupted parameterisation ({exc.__class__.__name__}: "
+                              f"{str(exc).splitlines()[0][:80] if str(exc) else ''})") from None
+        return cls(h, UV, meta)
 
 
 def parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = None, *, seed: int = 0,
@@ -251,6 +257,14 @@ def parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = Non
     for ours and the same under ``slim_free`` (libigl SLIM, free boundary) and
     ``input`` (the prepared, fixed-boundary SLIM map).
     """
+    from ..seeding import reproducible
+
+    with reproducible(seed):
+        return _parametrize(phi, config, seed=seed, slim_iterations=slim_iterations, progress=progress)
+
+
+def _parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = None, *, seed: int = 0,
+                slim_iterations: int = 100, progress: bool = False) -> NeuralParameterization:
     cfg = config or ParametrizeConfig()
     surf = phi.surface
     if surf is None:
