@@ -3,7 +3,7 @@
 Each case must give a valid result or a neuralatlas user error (NeuralAtlasError: MeshError, FormatError,
 KeypointError, ...) whose message is one line and names the file — never another exception, never a hang
 (each case runs under a hard time limit). ``NEURALATLAS_FUZZ_EXAMPLES`` sets the examples per reader
-(default 50, about 350 cases in all).
+(default 100: about 600 cases, a few seconds).
 """
 import json
 import os
@@ -24,7 +24,7 @@ import neuralatlas.geometry.io  # noqa: E402,F401
 import trimesh  # noqa: E402,F401
 from neuralatlas.errors import NeuralAtlasError  # noqa: E402
 
-EXAMPLES = int(os.environ.get("NEURALATLAS_FUZZ_EXAMPLES", "50"))
+EXAMPLES = int(os.environ.get("NEURALATLAS_FUZZ_EXAMPLES", "100"))
 CASE_SECONDS = 20.0     # generous: the suite shares a loaded CPU; a hang runs forever
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
