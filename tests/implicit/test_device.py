@@ -65,3 +65,14 @@ def test_fit_and_render_on_cuda_match_the_cpu(tmp_path):
     b = render(surf, size=(32, 32), device="cuda")
     assert (a.hit == b.hit).mean() > 0.99
     assert np.abs(a.image.astype(int) - b.image.astype(int)).max() <= 2
+
+
+def test_fit_surface_map_resolves_its_device_first():
+    """``fit --device bogus`` (and cuda without CUDA) is a one-line user error before any work."""
+    from neuralatlas.maps import fit_surface_map, preset
+
+    with pytest.raises(DeviceError, match="unknown device 'bogus'"):
+        fit_surface_map(None, preset("fast", steps=1), device="bogus")
+    if not CUDA:
+        with pytest.raises(DeviceError, match="'cuda' was requested but"):
+            fit_surface_map(None, preset("fast", steps=1), device="cuda")
