@@ -26,7 +26,7 @@ import torch
 from ..errors import MeshError, ParameterizationError
 
 __all__ = ["uv_charts", "closest_surface", "ChartSamples", "label_points", "chart_samples", "texture_lookup",
-           "default_texture", "generate_atlas", "disk_atlas", "fit_classifier", "fit_uv_net", "fit_color_net",
+           "default_texture", "normalized_for_tools", "generate_atlas", "disk_atlas", "fit_classifier", "fit_uv_net", "fit_color_net",
            "predict_uv", "evaluate_texture_nets"]
 
 
@@ -129,7 +129,7 @@ def _texture_tensor(texture) -> torch.Tensor:
 
 def texture_lookup(texture, uv: torch.Tensor) -> torch.Tensor:
     """Bilinear texture colours (N, 3) in [0, 1] at uv (N, 2); texture (H, W, C) uint8 (OBJ convention: v up)."""
-    tex = _texture_tensor(texture).permute(2, 0, 1)[None]      # (1, 3, H, W)
+    tex = _texture_tensor(texture).to(uv.device).permute(2, 0, 1)[None]      # (1, 3, H, W)
     grid = torch.stack([2 * uv[:, 0] - 1, 1 - 2 * uv[:, 1]], dim=-1)[None, None]   # (1, 1, N, 2)
     out = torch.nn.functional.grid_sample(tex, grid.to(tex.dtype), mode="bilinear", padding_mode="border",
                                           align_corners=False)
@@ -145,6 +145,26 @@ def default_texture(size: int = 512, *, squares: int = 16) -> np.ndarray:
     return (255 * np.clip(img, 0, 1)).astype(np.uint8)
 
 
+def normalized_for_tools(V: np.ndarray) -> np.ndarray:
+    """V (#V, 3) centred at its bounding-box centre and scaled so the box's longest side is 1.
+
+    Third-party geometry tools (xatlas, ...) use absolute tolerances; they must only ever see this copy.
+
+    Raises
+    ------
+    MeshError
+        Non-finite coordinates or a mesh of zero extent.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    if V.size == 0 or not np.isfinite(V).all():
+        raise MeshError("the mesh has no vertices or non-finite coordinates")
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    s = float((hi - lo).max())
+    if not np.isfinite(s) or s <= 0:
+        raise MeshError("the mesh has zero extent (all vertices coincide)")
+    return (V - 0.5 * (lo + hi)) / s
+
+
 def generate_atlas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Per-corner UVs (#F, 3, 2) of an atlas made by the ``xatlas`` package (faces keep their order)."""
     try:
@@ -152,7 +172,11 @@ def generate_atlas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     except ImportError:
         raise ParameterizationError("the mesh has no UV atlas and the optional package 'xatlas' is not "
                                     "installed; pip install xatlas (or give a mesh with UVs)") from None
-    vmap, idx, uvs = xatlas.parametrize(np.ascontiguousarray(V, dtype=np.float32),
+    # xatlas works in float32 with absolute tolerances: at 1e12 its normals fail to normalise (it loops,
+    # printing asserts), at 1e-12 it splits the mesh into hundreds of charts. Give it the mesh centred and
+    # scaled to a unit bounding box; its uvs are scale-free, so nothing has to be mapped back.
+    Vn = normalized_for_tools(V)
+    vmap, idx, uvs = xatlas.parametrize(np.ascontiguousarray(Vn, dtype=np.float32),
                                         np.ascontiguousarray(F, dtype=np.uint32))
     if idx.shape[0] != F.shape[0] or not np.array_equal(vmap[idx], F):
         raise ParameterizationError("xatlas changed the faces of the mesh; cannot use its atlas")
@@ -194,30 +218,33 @@ def _arch(cfg, **extra) -> dict:
             **extra}
 
 
-def fit_classifier(samples: ChartSamples, charts: int, cfg, *, budget_s: float, seed: int = 0):
+def fit_classifier(samples: ChartSamples, charts: int, cfg, *, budget_s: float, seed: int = 0, device=None):
     """p → chart with cross-entropy. Returns (net, arch, info)."""
     from .networks import ChartClassifier
     from .sdf import train_network
 
     torch.manual_seed(seed)
     arch = _arch(cfg, charts=charts)
-    net = ChartClassifier(**arch)
-    P, C = torch.from_numpy(samples.points), torch.from_numpy(samples.chart)
+    dev = torch.device("cpu") if device is None else torch.device(device)
+    net = ChartClassifier(**arch).to(dev)
+    P, C = torch.from_numpy(samples.points).to(dev), torch.from_numpy(samples.chart).to(dev)
     info = train_network(net, lambda i: torch.nn.functional.cross_entropy(net(P[i]), C[i]), P.shape[0],
                          lr=cfg.uv_lr, batch=cfg.uv_batch, budget_s=budget_s, steps=cfg.steps,
                          final_ratio=cfg.lr_final_ratio, seed=seed, name="classifier")
     return net, arch, info
 
 
-def fit_uv_net(samples: ChartSamples, charts: int, cfg, *, budget_s: float, seed: int = 0):
+def fit_uv_net(samples: ChartSamples, charts: int, cfg, *, budget_s: float, seed: int = 0, device=None):
     """(p, chart) → uv with the L1 loss (``charts=0``: the single UV net). Returns (net, arch, info)."""
     from .networks import ChartUVNet
     from .sdf import train_network
 
     torch.manual_seed(seed)
     arch = _arch(cfg, charts=charts)
-    net = ChartUVNet(**arch)
-    P, C, UV = (torch.from_numpy(samples.points), torch.from_numpy(samples.chart), torch.from_numpy(samples.uv))
+    dev = torch.device("cpu") if device is None else torch.device(device)
+    net = ChartUVNet(**arch).to(dev)
+    P, C, UV = (torch.from_numpy(samples.points).to(dev), torch.from_numpy(samples.chart).to(dev),
+                torch.from_numpy(samples.uv).to(dev))
 
     def loss(i):
         return (net(P[i], C[i] if charts else None) - UV[i]).abs().mean()
@@ -227,7 +254,7 @@ def fit_uv_net(samples: ChartSamples, charts: int, cfg, *, budget_s: float, seed
     return net, arch, info
 
 
-def fit_color_net(samples: ChartSamples, cfg, *, budget_s: float, seed: int = 0):
+def fit_color_net(samples: ChartSamples, cfg, *, budget_s: float, seed: int = 0, device=None):
     """OverfitColor: p → rgb with the L1 loss. Returns (net, arch, info)."""
     from .networks import ColorNet
     from .sdf import train_network
@@ -236,8 +263,9 @@ def fit_color_net(samples: ChartSamples, cfg, *, budget_s: float, seed: int = 0)
         raise ValueError("samples carry no colours")
     torch.manual_seed(seed)
     arch = _arch(cfg)
-    net = ColorNet(**arch)
-    P, RGB = torch.from_numpy(samples.points), torch.from_numpy(samples.color)
+    dev = torch.device("cpu") if device is None else torch.device(device)
+    net = ColorNet(**arch).to(dev)
+    P, RGB = torch.from_numpy(samples.points).to(dev), torch.from_numpy(samples.color).to(dev)
     info = train_network(net, lambda i: (net(P[i]) - RGB[i]).abs().mean(), P.shape[0], lr=cfg.uv_lr,
                          batch=cfg.uv_batch, budget_s=budget_s, steps=cfg.steps, final_ratio=cfg.lr_final_ratio,
                          seed=seed, name="color")
@@ -254,7 +282,7 @@ def predict_uv(classifier, uv_net, points: torch.Tensor, *, chunk: int = 65536) 
             charts.append(c)
             uvs.append(uv_net(p, c))
     if not charts:
-        return torch.zeros(0, dtype=torch.int64), torch.zeros(0, 2)
+        return torch.zeros(0, dtype=torch.int64, device=points.device), torch.zeros(0, 2, device=points.device)
     return torch.cat(charts), torch.cat(uvs)
 
 
