@@ -142,16 +142,17 @@ def deprecated_alias(parser: argparse.ArgumentParser, old: str, new: str, dest: 
 
 
 def resolve_device(name: Optional[str]) -> str:
-    """``auto`` → ``cuda`` when present else ``cpu``; ``cuda`` without CUDA is a :class:`UsageError`."""
-    import torch
+    """``--device``: ``auto`` → ``cuda`` when present else ``cpu`` (:func:`neuralatlas.device.resolve_device`).
 
-    if name in (None, "auto"):
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if name == "cuda" and not torch.cuda.is_available():
-        raise UsageError("--device cuda: this torch build or machine has no CUDA device (use --device cpu or auto)")
-    if name not in ("cpu", "cuda"):
-        raise UsageError(f"--device {name}: choose auto, cpu or cuda")
-    return name
+    ``cuda`` without CUDA, or an unknown name, is a :class:`UsageError` naming the option (exit 2).
+    """
+    from ..device import DeviceError
+    from ..device import resolve_device as _resolve
+
+    try:
+        return _resolve(name).type
+    except DeviceError as exc:
+        raise UsageError(f"--device {name}: {exc}") from None
 
 
 def call_with_device(fn, device: str, *args, **kw):
