@@ -181,3 +181,27 @@ def test_report_sections(fitted, tmp_path):
     html = rep.write(tmp_path).read_text()
     for h in ("ours against the baselines", "Geometry and size", "Renders from azimuth 0", "overfit_color"):
         assert h in html
+
+
+def test_texture_methods_share_the_budget_equally():
+    """Ours (classifier + UV net), OverfitColor and the single UV net each get one equal part (issue 18)."""
+    from neuralatlas.implicit.config import texture_budgets
+
+    cfg = tiny_config(steps=None)
+    parts = texture_budgets(cfg, 30.0)
+    assert parts["classifier"] + parts["uv"] == pytest.approx(10.0)
+    assert parts["color"] == pytest.approx(10.0) and parts["single_uv"] == pytest.approx(10.0)
+    assert parts["classifier"] / parts["uv"] == pytest.approx(cfg.share_classifier / cfg.share_uv)
+    alone = texture_budgets(tiny_config(steps=None, baselines=False), 30.0)
+    assert set(alone) == {"classifier", "uv"} and alone["classifier"] + alone["uv"] == pytest.approx(30.0)
+
+
+def test_baselines_train_as_long_as_ours(tmp_path):
+    from neuralatlas.implicit import fit_implicit
+
+    obj = write_two_chart_obj(tmp_path / "ball.obj")
+    tr = fit_implicit(obj, tiny_config(steps=None, budget_s=6.0)).meta["training"]
+    ours = tr["classifier"]["seconds"] + tr["uv"]["seconds"]
+    assert ours > 0.5
+    for b in ("color", "single_uv"):
+        assert tr[b]["seconds"] == pytest.approx(ours, rel=0.2, abs=0.3), b

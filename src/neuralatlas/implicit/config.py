@@ -15,7 +15,7 @@ from typing import Optional
 
 from ..maps.presets import named_preset
 
-__all__ = ["ImplicitConfig", "PRESETS", "preset"]
+__all__ = ["ImplicitConfig", "PRESETS", "preset", "texture_budgets"]
 
 
 @dataclass
@@ -43,13 +43,14 @@ class ImplicitConfig:
     uv_lr: float = 5e-4
     uv_batch: int = 8192
     baselines: bool = True               # also fit OverfitColor and the single UV net
-    # budget: seconds in all, shared as below (fractions of the remaining time)
+    # budget: seconds in all (sampling included). The SDF network takes ``share_sdf`` of what sampling
+    # leaves; the rest is split equally between the texture methods, ours (classifier + UV net,
+    # shared ``share_classifier : share_uv``) and, with ``baselines``, OverfitColor and the single UV
+    # net, each of which trains for the seconds ours' two networks actually took (see texture_budgets).
     budget_s: float = 90.0
     share_sdf: float = 0.35
     share_classifier: float = 0.25
     share_uv: float = 0.2
-    share_color: float = 0.1
-    share_single_uv: float = 0.1
     steps: Optional[int] = None          # fixed steps per network (reproducible) instead of the budget
     lr_final_ratio: float = 0.05
     # evaluation
@@ -58,6 +59,24 @@ class ImplicitConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def texture_budgets(cfg: ImplicitConfig, seconds: float) -> dict:
+    """Seconds for each texture network out of ``seconds`` (what the SDF fit left).
+
+    Every texture *method* gets the same time: ours (``classifier`` + ``uv``, split
+    ``share_classifier : share_uv``), and with ``cfg.baselines`` each of OverfitColor
+    (``color``) and the single UV net (``single_uv``) one equal part more. The fit gives
+    each baseline the seconds ours actually trained, so the parts stay equal when a
+    network stops early.
+    """
+    methods = 3 if cfg.baselines else 1
+    ours = seconds / methods
+    split = cfg.share_classifier / max(cfg.share_classifier + cfg.share_uv, 1e-9)
+    out = {"classifier": ours * split, "uv": ours * (1 - split)}
+    if cfg.baselines:
+        out.update({"color": ours, "single_uv": ours})
+    return out
 
 
 def _paper() -> ImplicitConfig:

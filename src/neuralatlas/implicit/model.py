@@ -19,7 +19,7 @@ import torch
 from ..errors import FormatError, MeshError, NeuralAtlasError
 from ..io.npzfile import read_npz, write_npz
 from . import networks as nets
-from .config import ImplicitConfig, preset as _preset
+from .config import ImplicitConfig, preset as _preset, texture_budgets
 
 __all__ = ["ImplicitSurface", "fit_implicit", "load_mesh_for_implicit", "KIND", "VERSION", "torch_threads"]
 
@@ -269,9 +269,6 @@ def fit_implicit(mesh_path: str | Path, config: Optional[ImplicitConfig] = None,
     tex = mesh.texture
     tex_for_metrics = tex if tex is not None else default_texture()
     budget = cfg.budget_s
-    shares = {"sdf": cfg.share_sdf, "classifier": cfg.share_classifier, "uv": cfg.share_uv}
-    if cfg.baselines:
-        shares.update({"color": cfg.share_color, "single_uv": cfg.share_single_uv})
     training: dict = {}
     with torch_threads(threads):
         say(f"sampling {cfg.sdf_points} importance samples from {cfg.sdf_points * cfg.sdf_oversample} uniform points")
@@ -282,30 +279,31 @@ def fit_implicit(mesh_path: str | Path, config: Optional[ImplicitConfig] = None,
                                surface_share=1.0, seed=seed + 1000)
         prep_s = time.perf_counter() - t0
 
-        def share(name):
-            left = max(budget - (time.perf_counter() - t0), 1.0)
-            rest = sum(v for k, v in shares.items() if k not in training)
-            return left * shares[name] / max(rest, 1e-9)
+        def left():
+            return max(budget - (time.perf_counter() - t0), 1.0)
 
         networks, archs = {}, {}
         say("fitting the SDF network")
         net, info = fit_sdf(samples, hidden=cfg.sdf_hidden, layers=cfg.sdf_layers, activation=cfg.sdf_activation,
-                            lr=cfg.sdf_lr, batch=cfg.sdf_batch, budget_s=share("sdf"), steps=cfg.steps,
+                            lr=cfg.sdf_lr, batch=cfg.sdf_batch, budget_s=left() * cfg.share_sdf, steps=cfg.steps,
                             final_ratio=cfg.lr_final_ratio, seed=seed)
         networks["sdf"], archs["sdf"], training["sdf"] = net, {"hidden": cfg.sdf_hidden, "layers": cfg.sdf_layers,
                                                                "activation": cfg.sdf_activation}, info
+        parts = texture_budgets(cfg, left())
         say("fitting the chart classifier")
         networks["classifier"], archs["classifier"], training["classifier"] = fit_classifier(
-            train_s, K, cfg, budget_s=share("classifier"), seed=seed)
+            train_s, K, cfg, budget_s=parts["classifier"], seed=seed)
         say("fitting the chart-conditioned UV net")
-        networks["uv"], archs["uv"], training["uv"] = fit_uv_net(train_s, K, cfg, budget_s=share("uv"), seed=seed)
-        if cfg.baselines:
+        parts["uv"] = max(parts["classifier"] + parts["uv"] - training["classifier"]["seconds"], 1.0)
+        networks["uv"], archs["uv"], training["uv"] = fit_uv_net(train_s, K, cfg, budget_s=parts["uv"], seed=seed)
+        ours_s = training["classifier"]["seconds"] + training["uv"]["seconds"]
+        if cfg.baselines:                       # each baseline trains as long as ours did (one budget rule)
             say("fitting the OverfitColor baseline")
             networks["color"], archs["color"], training["color"] = fit_color_net(
-                train_s, cfg, budget_s=share("color"), seed=seed)
+                train_s, cfg, budget_s=ours_s, seed=seed)
             say("fitting the single UV net baseline")
             networks["single_uv"], archs["single_uv"], training["single_uv"] = fit_uv_net(
-                train_s, 0, cfg, budget_s=share("single_uv"), seed=seed)
+                train_s, 0, cfg, budget_s=ours_s, seed=seed)
         fit_seconds = time.perf_counter() - t0
         say("evaluating")
         geo = evaluate_sdf(networks["sdf"], V, F, points=cfg.eval_points, mc_resolution=cfg.mc_resolution, seed=seed + 1)

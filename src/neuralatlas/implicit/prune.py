@@ -94,7 +94,8 @@ def prune_implicit(surface, config: Optional[PruneConfig] = None, *, mesh: Optio
     path = mesh or prov.get("input")
     if not path or not Path(path).exists():
         raise MeshError(f"pruning retrains against the input mesh, which is not at {path!r}; pass it with --mesh")
-    icfg = ImplicitConfig(**surface.meta["config"])
+    known = ImplicitConfig.__dataclass_fields__          # files written before share_color/share_single_uv went
+    icfg = ImplicitConfig(**{k: v for k, v in surface.meta["config"].items() if k in known})
     md, FUV, _ = load_mesh_for_implicit(path, texture=prov.get("texture"),
                                         atlas=prov.get("atlas") if prov.get("atlas") in ("xatlas", "disk") else "auto")
     V = (md.V - surface.center) / surface.scale

@@ -1,0 +1,288 @@
+"""The shared benchmark harness: provenance records, a training clock and a resumable cell store.
+
+Every benchmark splits its table into *cells* (one mesh × method, one collection, …),
+each run as a unit and appended to ``benchmarks/results/NAME.cells.jsonl`` the moment
+it finishes. A later run skips the cells already measured at the same *code commit*
+(the last commit that touched the benchmark's declared code paths) with a clean tree
+there, so a run killed half-way resumes where it stopped; ``render`` rebuilds
+``NAME.json`` and ``NAME.md`` from whatever cells exist.
+
+    from benchmarks.common import Benchmark, TrainingClock
+
+    bench = Benchmark("fit", code_paths=["src/neuralatlas/maps", "benchmarks/fit_benchmark.py"],
+                      caption="Every preset trains for the same wall-clock ...")
+    for mesh in meshes:
+        bench.cell({"mesh": mesh}, lambda: run_one(mesh))    # skipped if already done at this code commit
+    bench.render(markdown_from_rows)                          # NAME.json + NAME.md
+
+Every cell record carries: ``commit`` and ``dirty`` (git HEAD and whether the declared
+code paths had uncommitted changes), ``code_commit``, ``machine`` (CPU model, cores,
+torch version and threads, Python, platform), ``load_before`` / ``load_after``
+(1, 5, 15 min load averages), ``wall_s`` (the cell's wall-clock) and ``row`` (the
+benchmark's own figures, which must include the training seconds of every method).
+
+:class:`TrainingClock` keeps evaluation and probes off a time budget: library loops
+that read ``time.perf_counter`` through a patched module see a clock that stops
+while ``clock.paused()`` is active (see :meth:`TrainingClock.patch`).
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Callable, Iterable, Optional
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+DATA = Path(os.environ.get("NEURALATLAS_DATA", ROOT.parent / "shared" / "data"))
+
+__all__ = ["ROOT", "RESULTS", "DATA", "Benchmark", "TrainingClock", "machine_record", "git_record",
+           "load_average", "code_commit", "markdown_table"]
+
+
+# -- provenance ---------------------------------------------------------------------------------------------
+
+def load_average() -> list[float]:
+    """The 1, 5 and 15 minute load averages, rounded to 0.01 ([] where the OS has none)."""
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return []
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_record() -> dict:
+    """CPU model (from /proc/cpuinfo), cores, torch version and threads, Python and platform."""
+    rec = {"cpu_model": _cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
+           "platform": platform.platform()}
+    try:
+        import torch
+
+        rec.update({"torch": torch.__version__, "torch_threads": torch.get_num_threads()})
+    except ImportError:                        # pragma: no cover - the package needs torch
+        rec.update({"torch": None, "torch_threads": None})
+    return rec
+
+
+def _git(*args: str) -> Optional[str]:
+    try:
+        r = subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return r.stdout.strip() if r.returncode == 0 else None
+
+
+def code_commit(paths: Iterable[str]) -> Optional[str]:
+    """The last commit that touched any of ``paths`` (``git log -1 --format=%H -- PATHS``)."""
+    return _git("log", "-1", "--format=%H", "--", *paths) or None
+
+
+def git_record(paths: Iterable[str] = ()) -> dict:
+    """``commit`` (HEAD), ``code_commit`` (last commit touching ``paths``) and ``dirty`` (uncommitted changes there)."""
+    paths = list(paths)
+    status = _git("status", "--porcelain", "--", *paths) if paths else _git("status", "--porcelain")
+    return {"commit": _git("rev-parse", "HEAD"), "code_commit": code_commit(paths) if paths else None,
+            "dirty": bool(status) if status is not None else None}
+
+
+# -- training clock -----------------------------------------------------------------------------------------
+
+class _ClockedTime:
+    """Stands in for the ``time`` module inside a patched module: ``perf_counter`` is the clock's."""
+
+    def __init__(self, clock: "TrainingClock"):
+        self._clock = clock
+
+    def perf_counter(self) -> float:
+        return self._clock.now()
+
+    def __getattr__(self, name):
+        return getattr(time, name)
+
+
+class TrainingClock:
+    """A wall clock that stops while probes or evaluation run.
+
+    ``now()`` is ``time.perf_counter()`` minus the time spent inside ``paused()``;
+    ``training_s`` is the time since ``start()`` minus the paused time, and
+    ``paused_s`` the time spent probing. ``patch(module, ...)`` makes the modules'
+    ``time.perf_counter`` read this clock, so a library loop whose budget follows
+    elapsed time (``neuralatlas.maps.schedule.StepBudget``) does not count probes
+    run from its callback.
+    """
+
+    def __init__(self):
+        self.paused_s = 0.0
+        self._pause_start: Optional[float] = None
+        self._t0: Optional[float] = None
+
+    def now(self) -> float:
+        t = time.perf_counter()
+        if self._pause_start is not None:
+            t = self._pause_start
+        return t - self.paused_s
+
+    def start(self) -> "TrainingClock":
+        self._t0 = self.now()
+        return self
+
+    @property
+    def training_s(self) -> float:
+        return self.now() - (self._t0 if self._t0 is not None else self.now())
+
+    @contextmanager
+    def paused(self):
+        if self._pause_start is not None:          # nested: the outer pause already stops the clock
+            yield
+            return
+        self._pause_start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.paused_s += time.perf_counter() - self._pause_start
+            self._pause_start = None
+
+    @contextmanager
+    def patch(self, *modules):
+        """Within the block, each module's global ``time`` reads this clock's ``perf_counter``."""
+        saved = [(m, m.time) for m in modules]
+        try:
+            for m in modules:
+                m.time = _ClockedTime(self)
+            yield self
+        finally:
+            for m, t in saved:
+                m.time = t
+
+
+# -- the cell store -----------------------------------------------------------------------------------------
+
+def _key(params: dict) -> str:
+    return json.dumps(params, sort_keys=True)
+
+
+class Benchmark:
+    """One results table: its code paths, caption and the cells measured so far.
+
+    Parameters
+    ----------
+    name : results file stem (``results/NAME.cells.jsonl``, ``NAME.json``, ``NAME.md``).
+    code_paths : repository paths whose last change the figures depend on (the staleness check reads them).
+    caption : the table's caption; it must state the budget rule.
+    fresh : ignore (but keep) the cells already stored, measure everything again.
+    """
+
+    def __init__(self, name: str, *, code_paths: list[str], caption: str, results: Path = RESULTS,
+                 fresh: bool = False, command: Optional[str] = None):
+        self.name = name
+        self.code_paths = list(code_paths)
+        self.caption = caption
+        self.results = Path(results)
+        self.store = self.results / f"{name}.cells.jsonl"
+        self.command = command or "python -m benchmarks run " + name
+        self.git = git_record(self.code_paths)
+        self.fresh = fresh
+        self._cells: dict[str, dict] = {}
+        if self.store.exists():
+            for line in self.store.read_text().splitlines():
+                if line.strip():
+                    rec = json.loads(line)
+                    self._cells[_key(rec["params"])] = rec          # the last record of a cell wins
+
+    def current(self, params: dict) -> Optional[dict]:
+        """The stored record of ``params`` if it was measured at this code commit from a clean tree."""
+        rec = self._cells.get(_key(params))
+        if (rec is None or self.fresh or rec.get("dirty") or self.git["dirty"]
+                or rec.get("code_commit") != self.git["code_commit"] or rec.get("started") is None):
+            return None
+        return rec
+
+    def cell(self, params: dict, run: Callable[[], dict], *, log=sys.stderr) -> dict:
+        """Measure one cell (``run()`` returns its row) unless it is current; append it to the store."""
+        rec = self.current(params)
+        if rec is not None:
+            print(f"[{self.name}] {params}: done at {rec['code_commit'][:10]}, skipped", file=log, flush=True)
+            return rec
+        print(f"[{time.strftime('%H:%M:%S')}] [{self.name}] {params} ...", file=log, flush=True)
+        rec = {"params": params, "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+               **self.git, "machine": machine_record(), "load_before": load_average()}
+        t = time.perf_counter()
+        row = run()
+        rec.update({"wall_s": round(time.perf_counter() - t, 2), "load_after": load_average(), "row": row})
+        rec["machine"]["torch_threads"] = machine_record()["torch_threads"]   # as the cell left it
+        self.results.mkdir(parents=True, exist_ok=True)
+        with open(self.store, "a") as f:
+            f.write(json.dumps(rec, default=_json_default) + "\n")
+        self._cells[_key(params)] = rec
+        print(f"[{time.strftime('%H:%M:%S')}] [{self.name}] {params}: {rec['wall_s']} s", file=log, flush=True)
+        return rec
+
+    def cells(self) -> list[dict]:
+        """Every stored cell (current or not), in the order they were first measured."""
+        return list(self._cells.values())
+
+    def document(self) -> dict:
+        cells = self.cells()
+        commits = [c["commit"] for c in cells]
+        return {"benchmark": self.name, "command": self.command, "caption": self.caption,
+                "code_paths": self.code_paths, "commit": commits[0] if commits else None,
+                "commits": sorted(set(commits)), "dirty": any(c.get("dirty") for c in cells),
+                "load_before": cells[0]["load_before"] if cells else None,
+                "load_after": cells[-1]["load_after"] if cells else None,
+                "machine": cells[-1]["machine"] if cells else machine_record(), "cells": cells}
+
+    def render(self, table: Callable[[list[dict]], str]) -> str:
+        """Write NAME.json (the document) and NAME.md (caption, ``table(cells)``, provenance) from the cells."""
+        doc = self.document()
+        cells = doc["cells"]
+        lines = [f"# {self.name}", "", self.caption, "", table(cells), "", "Provenance (per cell: commit, load "
+                 "average 1/5/15 min before → after, wall-clock of the cell):", ""]
+        for c in cells:
+            lines.append(f"- {_key(c['params'])}: {c['commit'][:10] if c['commit'] else '?'}"
+                         f"{' (dirty)' if c.get('dirty') else ''}, load {c['load_before']} → {c['load_after']}, "
+                         f"{c['wall_s']:.0f} s, {c['started']}")
+        if cells:
+            m = doc["machine"]
+            lines += ["", f"Machine: {m['cpu_model']}, {m['cores']} cores, torch {m['torch']} "
+                      f"({m['torch_threads']} threads), Python {m['python']}. Regenerate: `{self.command}`."]
+        md = "\n".join(lines) + "\n"
+        self.results.mkdir(parents=True, exist_ok=True)
+        (self.results / f"{self.name}.json").write_text(json.dumps(doc, indent=1, default=_json_default) + "\n")
+        (self.results / f"{self.name}.md").write_text(md)
+        return md
+
+
+def _json_default(x):
+    try:
+        import numpy as np
+
+        if isinstance(x, np.generic):
+            return x.item()
+        if isinstance(x, np.ndarray):
+            return x.tolist()
+    except ImportError:                        # pragma: no cover
+        pass
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def markdown_table(header: list[str], rows: list[list]) -> str:
+    """A Markdown table from a header and rows of already-formatted cells."""
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(str(v) for v in r) + " |" for r in rows]
+    return "\n".join(out)
