@@ -1,13 +1,14 @@
 # Two commands do all set-up on a fresh machine:
 #   make demo   create/reuse .venv, install, run the main job on the embedded spot mesh
 #   make test   same environment, run the whole test suite
+#   make benchmarks   regenerate benchmarks/results/ (see docs/benchmarks.md)
 PYTHON ?= python3
 VENV   ?= .venv
 PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 OUT    ?= out/demo
 
-.PHONY: demo test install benchmark clean browser
+.PHONY: demo test install benchmarks clean browser
 
 install: $(STAMP)
 
@@ -24,6 +25,12 @@ demo: $(STAMP)
 
 test: $(STAMP) browser
 	$(PY) -m pytest -q
+
+# Regenerate every table in benchmarks/results/ (hours on 2 cores; resumable: finished cells are kept,
+# rerun to continue). One or some: make benchmarks BENCH="fit implicit". Fresh: ARGS="-- --fresh".
+BENCH ?=
+benchmarks: $(STAMP)
+	OMP_NUM_THREADS=1 $(PY) -m benchmarks run $(BENCH) $(ARGS)
 
 # Headless Chromium for tests/viz/test_browser.py (Debian packages; installed once, as root).
 browser:

@@ -1,7 +1,7 @@
 """Benchmark: cycle-consistent collections of the SHREC'07 teddy_1..4 and ant_1..4 (issue 5).
 
-    .venv/bin/python benchmarks/collection_benchmark.py [--budget 240] [--fit-budget 30] [--baseline-budget S]
-                                                        [--samples 50000] [--collections teddy ant]
+    python -m benchmarks run collection   # = python benchmarks/collection_benchmark.py [--budget 240] [--fit-budget 30]
+                                          #   [--baseline-budget S] [--samples 50000] [--collections teddy ant]
 
 Every shape is cut through the same ordered keypoints (closed shapes; the cut
 keypoints land at equal angles on every disk), fit with the fast preset, and
@@ -22,7 +22,11 @@ given ``--baseline-budget`` seconds, default the collection budget split over th
 pairs, i.e. the same total time) composed around every triangle i → j → l → i, and the
 proxy maps (one rotation per pair). The cost table times optimisation steps for
 k = 2, 3, 4 teddies with all pairs of ``shapes_per_step`` = 4 shapes and with 2.
-Writes benchmarks/results/collection.json, collection.md and collection_<name>.png.
+One budget rule: the collection trains for ``--budget`` seconds and the 12 pairwise maps
+for the same total (``--budget`` / 12 each); the proxy has no training. The per-shape fits
+(``--fit-budget`` each) are the shared input of all three. Evaluation is outside every clock.
+One cell per collection (teddy's includes the cost table) in results/collection.cells.jsonl;
+writes collection.json, collection.md and collection_<name>.png.
 """
 from __future__ import annotations
 
@@ -33,8 +37,16 @@ import tempfile
 import time
 from pathlib import Path
 
+import sys
+
 HERE = Path(__file__).resolve().parent
-DATA = HERE.parent.parent / "shared" / "data" / "shrec07"
+sys.path.insert(0, str(HERE.parent))
+from benchmarks.common import DATA as _DATA, Benchmark  # noqa: E402
+
+DATA = _DATA / "shrec07"
+CODE_PATHS = ["benchmarks/collection_benchmark.py", "src/neuralatlas/maps/collection.py",
+              "src/neuralatlas/maps/pair.py", "src/neuralatlas/maps/surface_to_surface.py",
+              "src/neuralatlas/maps/schedule.py"]
 SETS = {
     "teddy": {"cut": [22, 7, 12, 13, 9, 23], "constraints": [0, 15, 16, 21]},
     "ant": {"cut": [0, 2, 4, 6, 20, 8, 10, 12, 14], "constraints": [16, 18, 3, 9]},
@@ -98,39 +110,18 @@ def _f(v, fmt):
     return "–" if v is None else format(v, fmt)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--budget", type=float, default=240.0)
-    ap.add_argument("--fit-budget", type=float, default=30.0)
-    ap.add_argument("--baseline-budget", type=float, default=None)
-    ap.add_argument("--samples", type=int, default=50_000)
-    ap.add_argument("--cost-steps", type=int, default=30)
-    ap.add_argument("--collections", nargs="+", default=["teddy", "ant"], choices=list(SETS))
-    a = ap.parse_args()
-    (HERE / "results").mkdir(exist_ok=True)
-    tmp = Path(tempfile.mkdtemp())
-    results, cost = [], None
-    for name in a.collections:
-        r, maps = run_set(name, a, tmp)
-        results.append(r)
-        if name == "teddy" and a.cost_steps:
-            cost = cost_table(maps, a.cost_steps)
-        print(f"done {name}", flush=True)
-    lines = [f"Collections of four SHREC'07 shapes (fast preset, budget {a.budget:.0f} s for the collection; "
-             f"fit budget {a.fit_budget:.0f} s per shape; {a.samples} samples per pair; figures are means over the 12 "
-             "ordered pairs; cycle errors over the 4 triangles i → j → l → i, 2000 points each, relative to the "
-             "bounding-box diagonal, with each image clamped into the disk as `transfer` does, and without "
-             "clamping (the composition of the maps alone); outside % = source samples sent outside the target "
-             "disk).", "",
-             "| collection | maps | seconds | D_iso median | D_iso mean | flipped % | outside % | keypoint err | held-out err "
-             "| cycle err max | cycle err mean | cycle err max, unclamped |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+def table(cells: list[dict]) -> str:
+    results = [c["row"] for c in cells]
+    lines = ["| collection | maps | train s | D_iso median | D_iso mean | flipped % | outside % | keypoint err "
+             "| held-out err | cycle err max | cycle err mean | cycle err max, unclamped |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         m = r["metrics"]
         for label, x in (("ours (collection)", m), ("pairwise, composed", m["baselines"].get("pairwise")),
                          ("proxy (rotations)", m["baselines"]["proxy"])):
             if x is None:
                 continue
-            secs = x.get("seconds")
+            secs = x.get("seconds") if label != "proxy (rotations)" else None
             lines.append(f"| {r['collection']} | {label} | {_f(secs, '.0f')} | {_f(x.get('d_iso_median'), '.3f')} | "
                          f"{_f(x.get('d_iso_mean'), '.3f')} | "
                          f"{_f(100 * x['flipped_fraction'] if x.get('flipped_fraction') is not None else None, '.3f')} | "
@@ -138,25 +129,59 @@ def main() -> None:
                          f"{_f(x.get('keypoint_error_rel'), '.4f')} | {_f(x.get('heldout_keypoint_error_rel'), '.4f')} | "
                          f"{_f(x.get('cycle_error_rel_max'), '.2e')} | {_f(x.get('cycle_error_rel_mean'), '.2e')} | "
                          f"{_f(x.get('cycle_error_rel_max_unclamped'), '.2e')} |")
-        lines.append("")
+    lines.append("")
     for r in results:
-        lines.append(f"{r['collection']}: load average (1, 5, 15 min) before/after the collection "
-                     f"{[round(x, 1) for x in r['load_average'][0]]} / {[round(x, 1) for x in r['load_average'][1]]}; "
-                     f"{r['metrics']['iterations']} steps; pairwise maps {_f(r['metrics']['baselines']['pairwise'].get('budget_s_per_pair'), '.1f')} s each; "
-                     f"warnings: {r['warnings'] or 'none'}")
+        lines.append(f"{r['collection']}: {r['metrics']['iterations']} steps; pairwise maps "
+                     f"{_f(r['metrics']['baselines']['pairwise'].get('budget_s_per_pair'), '.1f')} s each; "
+                     f"samples per pair {r.get('samples', '?')}; warnings: {r['warnings'] or 'none'}")
+    cost = next((r["cost"] for r in results if r.get("cost")), None)
     if cost:
-        lines += ["", "Cost per step (teddies, no keypoints, batch 2048): shapes evaluated per step = min(k, "
-                  "shapes_per_step), each φ_i ∘ g_i evaluated once and shared by all pairs that use it.", "",
+        lines += ["", "Cost per step (teddies, no keypoints, batch 2048, fixed steps): shapes evaluated per step = "
+                  "min(k, shapes_per_step), each φ_i ∘ g_i evaluated once and shared by all pairs that use it.", "",
                   "| k | shapes per step | pairs per step | seconds per step | load average |", "|---|---|---|---|---|"]
         for c in cost:
             lines.append(f"| {c['k']} | {c['shapes_per_step']} | {c['pairs_per_step']} | {c['seconds_per_step']:.3f} | "
                          f"{c['load_average']:.1f} |")
-    table = "\n".join(lines)
-    print(table)
-    (HERE / "results" / "collection.json").write_text(json.dumps({"results": results, "cost": cost,
-                                                                  "args": vars(a)}, indent=1, default=str))
-    (HERE / "results" / "collection.md").write_text(table + "\n")
+    return "\n".join(lines)
+
+
+CAPTION = ("Collections of four SHREC'07 shapes (fast preset). One budget rule: the collection trains for the budget "
+           "and the 12 independent pairwise maps for the same total (budget / 12 each); the proxy (one rotation per "
+           "pair) has no training; every shape's φ is fitted for 30 s first (the shared input). *train s* is the "
+           "measured training time. Figures are means over the 12 ordered pairs; cycle errors over the 4 triangles "
+           "i → j → l → i, 2000 points each, relative to the bounding-box diagonal, with each image clamped into the "
+           "disk as `transfer` does (the cost of clamping) and without clamping (the composition of the maps alone); "
+           "outside % = source samples sent outside the target disk.")
+
+
+def run(argv=None) -> None:
+    import torch
+
+    ap = argparse.ArgumentParser(prog="collection_benchmark")
+    ap.add_argument("--budget", type=float, default=240.0)
+    ap.add_argument("--fit-budget", type=float, default=30.0)
+    ap.add_argument("--baseline-budget", type=float, default=None)
+    ap.add_argument("--samples", type=int, default=20_000)
+    ap.add_argument("--cost-steps", type=int, default=30)
+    ap.add_argument("--collections", nargs="+", default=["teddy", "ant"], choices=list(SETS))
+    ap.add_argument("--fresh", action="store_true")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    (HERE / "results").mkdir(exist_ok=True)
+    tmp = Path(tempfile.mkdtemp())
+    bench = Benchmark("collection", code_paths=CODE_PATHS, caption=CAPTION, fresh=a.fresh,
+                      command="python benchmarks/collection_benchmark.py " + " ".join(sys.argv[1:]))
+    for name in a.collections:
+        def one():
+            r, maps = run_set(name, a, tmp)
+            r["samples"] = a.samples
+            if name == "teddy" and a.cost_steps:
+                r["cost"] = cost_table(maps, a.cost_steps)
+            return r
+        bench.cell({"collection": name, "budget_s": a.budget, "fit_budget_s": a.fit_budget, "samples": a.samples,
+                    "baseline_budget_s": a.baseline_budget}, one)
+    print(bench.render(table))
 
 
 if __name__ == "__main__":
-    main()
+    run()

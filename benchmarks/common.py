@@ -3,7 +3,7 @@
 Every benchmark splits its table into *cells* (one mesh × method, one collection, …),
 each run as a unit and appended to ``benchmarks/results/NAME.cells.jsonl`` the moment
 it finishes. A later run skips the cells already measured at the same *code commit*
-(the last commit that touched the benchmark's declared code paths) with a clean tree
+(the same git content of the benchmark's declared code paths) with a clean tree
 there, so a run killed half-way resumes where it stopped; ``render`` rebuilds
 ``NAME.json`` and ``NAME.md`` from whatever cells exist.
 
@@ -16,7 +16,8 @@ there, so a run killed half-way resumes where it stopped; ``render`` rebuilds
     bench.render(markdown_from_rows)                          # NAME.json + NAME.md
 
 Every cell record carries: ``commit`` and ``dirty`` (git HEAD and whether the declared
-code paths had uncommitted changes), ``code_commit``, ``machine`` (CPU model, cores,
+code paths had uncommitted changes), ``code_commit`` and ``code_tree`` (the last commit
+touching the code paths and their git object ids), ``machine`` (CPU model, cores,
 torch version and threads, Python, platform), ``load_before`` / ``load_after``
 (1, 5, 15 min load averages), ``wall_s`` (the cell's wall-clock) and ``row`` (the
 benchmark's own figures, which must include the training seconds of every method).
@@ -38,11 +39,11 @@ from pathlib import Path
 from typing import Callable, Iterable, Optional
 
 ROOT = Path(__file__).resolve().parents[1]
-RESULTS = ROOT / "benchmarks" / "results"
+RESULTS = Path(os.environ.get("NEURALATLAS_BENCH_RESULTS", ROOT / "benchmarks" / "results"))
 DATA = Path(os.environ.get("NEURALATLAS_DATA", ROOT.parent / "shared" / "data"))
 
 __all__ = ["ROOT", "RESULTS", "DATA", "Benchmark", "TrainingClock", "machine_record", "git_record",
-           "load_average", "code_commit", "markdown_table"]
+           "load_average", "code_commit", "code_tree", "markdown_table"]
 
 
 # -- provenance ---------------------------------------------------------------------------------------------
@@ -91,12 +92,22 @@ def code_commit(paths: Iterable[str]) -> Optional[str]:
     return _git("log", "-1", "--format=%H", "--", *paths) or None
 
 
+def code_tree(paths: Iterable[str], rev: str = "HEAD") -> dict:
+    """Git object id of each path at ``rev`` (``git rev-parse REV:PATH``; None where it does not exist).
+
+    Equal ids mean identical content, whatever the history: the staleness check compares
+    them, so a rebase or squash merge of the results' branch does not make them stale.
+    """
+    return {p: _git("rev-parse", f"{rev}:{p}") for p in paths}
+
+
 def git_record(paths: Iterable[str] = ()) -> dict:
-    """``commit`` (HEAD), ``code_commit`` (last commit touching ``paths``) and ``dirty`` (uncommitted changes there)."""
+    """``commit`` (HEAD), ``code_commit`` (last commit touching ``paths``), ``code_tree`` (their object ids at HEAD)
+    and ``dirty`` (uncommitted changes under ``paths``)."""
     paths = list(paths)
     status = _git("status", "--porcelain", "--", *paths) if paths else _git("status", "--porcelain")
     return {"commit": _git("rev-parse", "HEAD"), "code_commit": code_commit(paths) if paths else None,
-            "dirty": bool(status) if status is not None else None}
+            "code_tree": code_tree(paths), "dirty": bool(status) if status is not None else None}
 
 
 # -- training clock -----------------------------------------------------------------------------------------
@@ -207,7 +218,7 @@ class Benchmark:
         """The stored record of ``params`` if it was measured at this code commit from a clean tree."""
         rec = self._cells.get(_key(params))
         if (rec is None or self.fresh or rec.get("dirty") or self.git["dirty"]
-                or rec.get("code_commit") != self.git["code_commit"] or rec.get("started") is None):
+                or rec.get("code_tree") != self.git["code_tree"] or rec.get("started") is None):
             return None
         return rec
 

@@ -15,9 +15,11 @@ Presets (:data:`PRESETS`, :func:`preset`):
 * ``paper``: ten residual blocks of 256 Softplus units, RMSProp (lr 1e-4,
   momentum 0.9), cosine schedule, stop when the gradient norm < 0.1.
 
-A budget in seconds is turned into a step count after a short calibration,
-so the learning-rate schedule depends only on the step; ``steps=`` makes a
-run exactly reproducible under a seed.
+With a budget in seconds the cosine learning-rate schedule follows the
+elapsed fraction of the budget and the fit stops when it is spent
+(:class:`~neuralatlas.maps.schedule.StepBudget`), so the step count depends
+on the machine's speed; ``steps=`` fixes the step count and makes a run
+exactly reproducible under a seed.
 """
 from __future__ import annotations
 

@@ -1,0 +1,171 @@
+"""Results in benchmarks/results/ must describe the code they measure (issue 18), and the harness must work.
+
+A results file written by ``benchmarks.common.Benchmark`` records, per cell, the git
+object ids of the code paths its benchmark declares (``code_tree``). The file is
+*fresh* when every cell was measured from a clean tree with the same content of those
+paths as HEAD has now; older files without ``code_tree`` fall back to
+``git merge-base --is-ancestor LAST_CODE_COMMIT CELL_COMMIT``. A file that is not
+fresh must be listed, with a reason, in benchmarks/results/STALE.json; the listed
+files are reported as skipped (``pytest -rs`` prints the reasons).
+"""
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.common import Benchmark, TrainingClock, code_tree, machine_record  # noqa: E402
+
+
+def _git(*args):
+    try:
+        r = subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return r.stdout.strip() if r.returncode == 0 else None
+
+
+def _stale_list() -> dict:
+    p = RESULTS / "STALE.json"
+    return json.loads(p.read_text()) if p.exists() else {}
+
+
+def _results_files() -> list[str]:
+    """Every results table: NAME.json (not the .cells.jsonl stores), and NAME.md without a NAME.json."""
+    names = sorted(p.name for p in RESULTS.glob("*.json") if p.name != "STALE.json")
+    names += sorted(p.name for p in RESULTS.glob("*.md") if not p.with_suffix(".json").exists())
+    return names
+
+
+def _needs_git():
+    if _git("rev-parse", "--is-inside-work-tree") != "true":
+        pytest.skip("not a git checkout (or git is not installed): cannot date the results")
+
+
+def _stale_reasons(doc: dict) -> list[str]:
+    """Why a harness results document does not describe HEAD's code ([] when it does)."""
+    missing = [k for k in ("benchmark", "code_paths", "caption", "machine", "cells") if k not in doc]
+    if missing:
+        return [f"not written by benchmarks.common (no {', '.join(missing)})"]
+    if not doc["cells"]:
+        return ["no cells"]
+    now = code_tree(doc["code_paths"])
+    shallow = _git("rev-parse", "--is-shallow-repository") == "true"
+    last = _git("log", "-1", "--format=%H", "--", *doc["code_paths"])
+    out = []
+    for c in doc["cells"]:
+        for k in ("commit", "machine", "load_before", "load_after", "wall_s", "row"):
+            if c.get(k) is None:
+                out.append(f"cell {c.get('params')}: no {k}")
+        for k in ("cpu_model", "cores", "torch", "torch_threads"):
+            if (c.get("machine") or {}).get(k) is None:
+                out.append(f"cell {c.get('params')}: machine record without {k}")
+        if c.get("dirty"):
+            out.append(f"cell {c['params']}: measured with uncommitted changes in {doc['code_paths']}")
+        if c.get("code_tree") is not None:
+            changed = [p for p in doc["code_paths"] if c["code_tree"].get(p) != now.get(p)]
+            if changed:
+                out.append(f"cell {c['params']} (commit {str(c.get('commit'))[:10]}): {', '.join(changed)} changed since")
+        elif shallow:
+            pytest.skip("shallow clone: the commit history needed to date these results is missing")
+        elif last and c.get("commit") and _git("merge-base", "--is-ancestor", last, c["commit"]) is None:
+            out.append(f"cell {c['params']}: code paths last changed in {last[:10]}, after its commit {c['commit'][:10]}")
+    return out
+
+
+@pytest.mark.parametrize("name", _results_files())
+def test_results_file_is_current_or_listed_stale(name):
+    """Fails for a results file that claims to be current but was measured on other code."""
+    _needs_git()
+    stale = _stale_list()
+    if name in stale:
+        print(f"{name}: listed stale: {stale[name]}")
+        pytest.skip(f"{name} listed in STALE.json: {stale[name]}")
+    if not name.endswith(".json"):
+        pytest.fail(f"{name} has no {Path(name).stem}.json with its provenance: regenerate it with "
+                    f"`python -m benchmarks run {Path(name).stem}` or list it in benchmarks/results/STALE.json")
+    doc = json.loads((RESULTS / name).read_text())
+    reasons = _stale_reasons(doc)
+    assert not reasons, (f"{name} is stale: " + "; ".join(reasons[:5]) +
+                         f". Rerun `python -m benchmarks run {Path(name).stem}` or list it in STALE.json with a reason.")
+    md = RESULTS / f"{Path(name).stem}.md"
+    assert md.exists() and doc["caption"] in md.read_text(), f"{md.name} was not rendered from {name}"
+
+
+def test_stale_list_names_existing_files_with_reasons():
+    files = set(_results_files())
+    for name, reason in _stale_list().items():
+        assert name in files, f"STALE.json lists {name}, which is not a results file"
+        assert isinstance(reason, str) and len(reason) > 10, f"STALE.json: {name} needs a reason"
+
+
+# -- the harness itself ---------------------------------------------------------------------------------------
+
+def test_training_clock_excludes_paused_time():
+    clock = TrainingClock().start()
+    time.sleep(0.05)
+    with clock.paused():
+        frozen = clock.now()
+        time.sleep(0.2)
+        assert clock.now() == frozen                 # the clock stands still while paused
+    time.sleep(0.05)
+    assert 0.08 <= clock.training_s < 0.2
+    assert 0.2 <= clock.paused_s < 0.35
+
+
+def test_training_clock_patch_keeps_probes_off_a_step_budget():
+    """A StepBudget read through a patched module does not count the time spent paused."""
+    import neuralatlas.maps.schedule as schedule
+
+    clock = TrainingClock()
+    with clock.patch(schedule):
+        clock.start()
+        budget = schedule.StepBudget(steps=None, budget_s=0.3, final_ratio=0.1)
+        with clock.paused():
+            time.sleep(0.4)                           # longer than the whole budget
+        assert not budget.done(1)
+        assert budget.elapsed() < 0.1
+    assert schedule.time is time                      # restored
+
+
+def test_cell_store_resumes_and_renders(tmp_path, monkeypatch):
+    calls = []
+
+    def make():
+        b = Benchmark("demo", code_paths=["benchmarks/common.py"], caption="Caption: same budget.", results=tmp_path)
+        b.git = {**b.git, "dirty": False}             # as on a clean checkout
+        return b
+
+    b = make()
+    for k in (1, 2):
+        b.cell({"k": k}, lambda: calls.append(k) or {"value": k, "train_seconds": 0.0})
+    assert calls == [1, 2]
+    b = make()
+    b.cell({"k": 1}, lambda: calls.append(1) or {"value": 1})          # current: skipped
+    b.cell({"k": 3}, lambda: calls.append(3) or {"value": 3})
+    assert calls == [1, 2, 3]
+    b2 = make()
+    b2.git = {**b2.git, "code_tree": {"benchmarks/common.py": "0" * 40}}  # the code changed: measured again
+    b2.cell({"k": 1}, lambda: calls.append(1) or {"value": 1})
+    assert calls == [1, 2, 3, 1]
+    md = b2.render(lambda cells: "\n".join(f"| {c['row']['value']} |" for c in cells))
+    doc = json.loads((tmp_path / "demo.json").read_text())
+    assert [c["params"]["k"] for c in doc["cells"]] == [1, 2, 3]
+    assert "Caption: same budget." in md and "| 2 |" in md
+    for c in doc["cells"]:
+        assert c["wall_s"] >= 0 and len(c["load_before"]) == 3 and c["machine"]["cores"] >= 1
+    if _git("rev-parse", "--is-inside-work-tree") == "true":
+        assert _stale_reasons(doc) == [] or all("changed since" in r for r in _stale_reasons(doc))
+        doc["cells"][0]["code_tree"] = {"benchmarks/common.py": "0" * 40}
+        assert any("changed since" in r for r in _stale_reasons(doc))
+
+
+def test_machine_record_fields():
+    m = machine_record()
+    assert m["cores"] >= 1 and m["torch"] and m["torch_threads"] >= 1 and m["cpu_model"]
