@@ -184,10 +184,27 @@ def test_analytic_targets_evaluate_their_formulas():
         analytic_target("torus")
 
 
-def test_map_onto_an_analytic_target(spheres):
-    pair = map_surfaces(spheres["src"], analytic_target("enneper"), None, None, PairConfig(steps=20), seed=0)
-    m = pair.meta["metrics"]
-    assert np.isfinite(m["d_iso_mean"]) and m["keypoint_error_rel"] is None
+def test_map_onto_an_analytic_target_lowers_d_conf_below_the_proxy(spheres):
+    """Fig. 5 of Neural Surface Maps: optimising D_conf onto an analytic target beats the proxy map (H = R).
+
+    D_conf (``conformal_energy`` of the relative metric, the energy the map optimises) is
+    measured on 4000 fixed samples that training never drew. Measured on this ellipsoid →
+    Peano: 0.4403 for the proxy, 0.4177 after 200 steps (−5 %); 150 steps gave only −0.7 %.
+    """
+    from neuralatlas.geometry.sampling import AreaSampler
+    from neuralatlas.maps.surface_to_surface import _terms, optimize_pair
+
+    src, tgt = spheres["src"], analytic_target("peano")
+    cfg = PairConfig(energy="conf", steps=200, batch_size=512)
+    none = np.zeros((0, 2))
+    H, info = optimize_pair(src, tgt, none, none, cfg, seed=0)
+    proxy = CompositeMap(ResidualPlanarMap(PlanarMapConfig(**cfg.network)), np.asarray(info["rotation"]))
+    s = src.surface
+    uv, faces = AreaSampler(s.V, s.F, s.UV)(4000, np.random.default_rng(123))
+    p = torch.as_tensor(uv, dtype=torch.float32)
+    ours, ref = (float(_terms(h, src, tgt, p, cfg, faces)[0].mean().detach()) for h in (H, proxy))
+    assert np.isfinite(ours) and ref > 0.3                      # the proxy is far from conformal here
+    assert ours < 0.98 * ref, (ours, ref)
 
 
 def test_fit_rotation_recovers_a_rotation():
