@@ -2,7 +2,11 @@
 from __future__ import annotations
 
 import json
+import os
 import re
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -120,3 +124,20 @@ def test_demo_exports_open_in_other_tools():
     img = glb.visual.material.baseColorTexture
     assert img is not None and img.size[0] > 16
     assert glb.visual.uv is not None and len(glb.visual.uv) == len(glb.vertices)
+
+
+@pytest.mark.skipif(os.environ.get("NEURALATLAS_SLOW") != "1",
+                    reason="the real `neuralatlas demo --quick` takes 2-6 minutes on 2 cores: set NEURALATLAS_SLOW=1")
+def test_real_quick_demo_from_the_command_line(tmp_path):
+    """`neuralatlas demo --quick --json` exactly as a user runs it: exit 0, every file, finite figures."""
+    t = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "neuralatlas", "demo", "--quick", "-o", str(tmp_path / "demo"), "--json"],
+                       capture_output=True, text=True, timeout=1200)
+    seconds = time.perf_counter() - t
+    assert r.returncode == 0, r.stderr[-2000:]
+    doc = json.loads(r.stdout)
+    assert EXPECTED_FILES <= {p.name for p in (tmp_path / "demo").iterdir()}
+    assert doc["stages_seconds"]["total"] <= seconds
+    gt = doc["map"]["true_error_mean_rel"]
+    assert np.isfinite(gt) and 0 <= gt < 0.5
+    print(f"neuralatlas demo --quick: {seconds:.0f} s (load {os.getloadavg()[0]:.1f})")
