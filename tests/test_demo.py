@@ -127,7 +127,7 @@ def test_demo_exports_open_in_other_tools():
 
 
 @pytest.mark.skipif(os.environ.get("NEURALATLAS_SLOW") != "1",
-                    reason="the real `neuralatlas demo --quick` takes 2-6 minutes on 2 cores: set NEURALATLAS_SLOW=1")
+                    reason="the real `neuralatlas demo --quick` took 391 s at load 15 on 2 cores: set NEURALATLAS_SLOW=1")
 def test_real_quick_demo_from_the_command_line(tmp_path):
     """`neuralatlas demo --quick --json` exactly as a user runs it: exit 0, every file, finite figures."""
     t = time.perf_counter()
