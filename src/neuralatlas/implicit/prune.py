@@ -106,9 +106,10 @@ def prune_implicit(surface, config: Optional[PruneConfig] = None, *, mesh: Optio
         # a path read from the file is used only if the file there is the one the surface was fitted to
         path = resolve_input(surface.meta, what="input mesh the surface was fitted to", option="--mesh",
                              source=getattr(surface, "source", ""))
+    known = ImplicitConfig.__dataclass_fields__          # files written before share_color/share_single_uv went
     try:
-        icfg = ImplicitConfig(**surface.meta["config"])
-    except (KeyError, TypeError) as exc:
+        icfg = ImplicitConfig(**{k: v for k, v in surface.meta["config"].items() if k in known})
+    except (KeyError, TypeError, AttributeError) as exc:
         raise NeuralAtlasError(f"the implicit surface's config is unreadable ({exc.__class__.__name__}); "
                                "refit it with this neuralatlas") from None
     # the surface carries its own texture; a texture path recorded in the file is not followed
