@@ -1,34 +1,47 @@
-"""Table 1 of "Learning Joint Surface Atlases" on the SHREC'07 teddy and ant collections.
+"""Table 1 of "Learning Joint Surface Atlases", filled cell by cell and across sessions.
 
-For every method (the paper's ablation rows and the AtlasNet / AtlasNet-v2
-baselines, all the same code path with switches) and seed:
+A *cell* is one training + evaluation: (kind, target, method, preset, budget, seed) with
+kind ``collection`` (the four shapes of a SHREC'07 class, correspondence over the ``.vts``
+keypoints) or ``single`` (one shape). Cells run one at a time, each in its own process
+(its time and peak RSS are its own), in a fixed priority order (:func:`plan`):
 
-* single-shape rows: one atlas per shape (``--single-shapes`` first shapes of
-  each collection), spatial and normal metrics;
-* collection rows: one joint atlas of the collection's shapes, plus the
-  correspondence L2 over the ``.vts`` keypoints (all ordered pairs).
+1. the full method (our ``fast-warm`` preset, and the paper's formulation ``fast``) and
+   ``atlasnet-1`` on the teddy and ant collections, seeds 0-3 (seed-major);
+2. single-shape rows (full, atlasnet-1) on teddy_1 and ant_1;
+3. the other ablations and baselines on both collections, seed 0; then seeds 1-3.
 
-Each run is a separate process (its time and peak RSS are its own). Metrics
-follow neuralatlas.atlas.evaluate (2000 points per shape, ×10⁻²); the paper's
-SHREC numbers (Table 1) are printed next to ours. Writes
-benchmarks/results/atlas.md and atlas.json.
+Every finished cell is appended to ``benchmarks/results/atlas_cells.jsonl`` with the git
+commit, a SHA-256 of the atlas package's sources (``code_hash``), the machine (CPU model,
+cores, torch version and threads), the load average before and after, the training and
+wall seconds and all metrics. A cell already in the file with the current ``code_hash`` is
+skipped; when the atlas sources changed, it is run again (the old record stays, marked
+stale in the table). ``--render`` (and every run) writes ``atlas_cells.md`` from whatever
+cells exist: mean ± std over the seeds present, with their count, per table of one kind and
+budget, the sampling floor as its own row, Eq. 6 / Eq. 13 and the released-code variants
+side by side, and the paper's SHREC figures only beside collection rows.
 
-    .venv/bin/python benchmarks/atlas_benchmark.py                      # full: 4 seeds, 600 s / 1800 s
-    .venv/bin/python benchmarks/atlas_benchmark.py --seeds 0 --budget-single 20 --budget-collection 30 \\
-        --methods full atlasnet-1 --collections teddy      # a quick check
+    python benchmarks/atlas_benchmark.py --deadline 01:00           # run cells until 01:00 UTC
+    python benchmarks/atlas_benchmark.py --budget-collection 600 --budget-single 300 --limit 4
+    python benchmarks/atlas_benchmark.py --render                   # only the table
 """
 from __future__ import annotations
 
 import argparse
+import datetime as _dt
+import hashlib
 import json
 import os
+import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Iterable, Optional
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data" / "shrec07"   # default of --data: the shared data beside the checkout
+RESULTS = ROOT / "benchmarks" / "results"
+PACKAGE = ROOT / "src" / "neuralatlas" / "atlas"
 
 #: Table 1, SHREC columns: Chamfer, EMD, normal Chamfer, normal EMD, correspondence L2 (×10⁻²)
 PAPER = {
@@ -43,172 +56,361 @@ PAPER = {
     "phi-psi-n-r-p": ("(10) φ,ψ,n,r,p", 2.2, 5.4, 0.2, 0.4, 1.0),
     "full": ("(11) φ,ψ,n,r,p,i", 2.3, 5.9, 0.2, 0.4, 0.8),
 }
-KEYS = ("chamfer", "emd", "normal_chamfer", "normal_emd", "correspondence_l2")
+PAPER_KEYS = ("chamfer", "emd", "normal_chamfer", "normal_emd", "correspondence_l2")
+METRICS = ("chamfer_squared", "emd_squared", "chamfer", "emd", "normal_chamfer", "normal_emd",
+           "correspondence_l2", "correspondence_l2_surface", "lr_swap_fraction")
+COLLECTIONS = ("teddy", "ant")
 
 
+# ---- cells ------------------------------------------------------------------------------------
+def cell_key(c: dict) -> str:
+    return f"{c['kind']}/{c['target']}/{c['method']}/{c['preset']}/{c['budget']:g}s/seed{c['seed']}"
+
+
+def plan(*, budget_collection: float, budget_single: float, seeds: Iterable[int] = (0, 1, 2, 3),
+         collections: Iterable[str] = COLLECTIONS) -> list[dict]:
+    """All cells in priority order (see the module docstring)."""
+    seeds, colls = list(seeds), list(collections)
+    first = [("full", "fast-warm"), ("atlasnet-1", "fast"), ("full", "fast")]
+    cells = []
+
+    def add(kind, target, method, preset, seed):
+        c = {"kind": kind, "target": target, "method": method, "preset": preset, "seed": seed,
+             "budget": budget_collection if kind == "collection" else budget_single}
+        if all(cell_key(c) != cell_key(o) for o in cells):
+            cells.append(c)
+
+    for seed in seeds:
+        for coll in colls:
+            for m, p in first:
+                add("collection", coll, m, p, seed)
+    for coll in colls:  # (the warm start is for collections: single shapes use the paper's formulation)
+        for m in ("full", "atlasnet-1"):
+            add("single", f"{coll}_1", m, "fast", seeds[0])
+    rest = [m for m in PAPER if m not in ("full", "atlasnet-1")]
+    for seed in seeds:
+        for coll in colls:
+            for m in rest:
+                add("collection", coll, m, "fast", seed)
+    return cells
+
+
+def code_hash(package: Path = PACKAGE) -> str:
+    """SHA-256 over the atlas package's .py sources (path and content, sorted by path)."""
+    h = hashlib.sha256()
+    for f in sorted(package.rglob("*.py")):
+        h.update(str(f.relative_to(package)).encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
+def machine() -> dict:
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        import torch
+
+        tv = torch.__version__
+    except ImportError:  # pragma: no cover
+        tv = None
+    return {"cpu": cpu, "cores": os.cpu_count(), "torch": tv, "python": platform.python_version()}
+
+
+def git_commit() -> Optional[str]:
+    try:
+        out = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True)
+        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "src/neuralatlas/atlas"],
+                               capture_output=True, text=True).stdout.strip()
+        return out.stdout.strip() + ("+dirty" if dirty else "") if out.returncode == 0 else None
+    except OSError:
+        return None
+
+
+def read_cells(path: Path) -> list[dict]:
+    """Every record of a cells file (blank or broken lines are skipped: a killed writer leaves at most one)."""
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if line:
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return out
+
+
+def done_keys(records: list[dict], current_hash: str) -> set[str]:
+    return {r["key"] for r in records if r.get("code_hash") == current_hash and "error" not in r}
+
+
+# ---- one cell (child process) ------------------------------------------------------------------
 def run_one(spec: dict) -> dict:
-    """One training + evaluation (called in a child process)."""
+    """Train and evaluate one cell (in a child process); returns the metrics record."""
     import resource
 
     import torch
 
-    torch.set_num_threads(spec.get("threads", 1))
+    torch.set_num_threads(spec["threads"])
     from neuralatlas.atlas import atlas_config, evaluate_atlas, fit_atlas, read_shape
 
     shapes = [read_shape(p) for p in spec["shapes"]]
-    over = dict(spec.get("overrides", {}))
-    over["budget_s"] = spec["budget"]
-    cfg = atlas_config(spec["preset"], spec["method"], **over)
+    cfg = atlas_config(spec["preset"], spec["method"], budget_s=spec["budget"], **spec.get("overrides", {}))
     t0 = time.perf_counter()
     atlas = fit_atlas(shapes, cfg, seed=spec["seed"])
     train_s = time.perf_counter() - t0
+    t1 = time.perf_counter()
     ev = evaluate_atlas(atlas, keypoints=spec.get("keypoints"), seed=spec["seed"])
-    out = {k: ev.get(k) for k in KEYS}
-    out.update({"chamfer_squared": ev["chamfer_squared"], "chamfer_sqrt": ev["chamfer_sqrt"],
-                "emd_squared": ev["emd_squared"], "floor": ev["floor"], "train_seconds": round(train_s, 1),
+    out = {k: ev.get(k) for k in METRICS}
+    out.update({"floor": ev["floor"], "train_seconds": round(train_s, 1), "eval_seconds": round(time.perf_counter() - t1, 1),
                 "steps": atlas.train["steps"], "seconds_per_step": atlas.train["seconds_per_step"],
+                "warm_start": atlas.train.get("warm_start"), "pairs": ev.get("pairs"),
+                "torch_threads": torch.get_num_threads(),
                 "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)})
-    if spec.get("save"):
-        atlas.save(spec["save"])
     return out
 
 
 def _child(spec: dict) -> dict:
-    env = dict(os.environ, OMP_NUM_THREADS=str(spec.get("threads", 1)), MKL_NUM_THREADS=str(spec.get("threads", 1)))
-    t0 = time.perf_counter()
+    env = dict(os.environ, OMP_NUM_THREADS=str(spec["threads"]), MKL_NUM_THREADS=str(spec["threads"]))
     p = subprocess.run([sys.executable, __file__, "--one", json.dumps(spec)], capture_output=True, text=True,
                        env=env, cwd=ROOT)
     if p.returncode != 0:
-        return {"error": (p.stderr.strip().splitlines() or ["?"])[-1], "wall_seconds": time.perf_counter() - t0}
-    res = json.loads(p.stdout.strip().splitlines()[-1])
-    res["wall_seconds"] = round(time.perf_counter() - t0, 1)
-    return res
+        return {"error": (p.stderr.strip().splitlines() or ["?"])[-1]}
+    return json.loads(p.stdout.strip().splitlines()[-1])
 
 
-def _agg(runs: list[dict], key: str):
+def run_cell(cell: dict, *, data: Path, threads: int, overrides: dict) -> dict:
+    """Run one cell in a child process and return its full record (key, provenance, metrics)."""
+    if cell["kind"] == "collection":
+        files = [data / f"{cell['target']}_{k}.obj" for k in range(1, 5)]
+        kps = [str(f.with_suffix(".vts")) for f in files]
+    else:
+        files, kps = [data / f"{cell['target']}.obj"], None
+    spec = {"shapes": [str(f) for f in files], "keypoints": kps, "method": cell["method"], "preset": cell["preset"],
+            "seed": cell["seed"], "budget": cell["budget"], "threads": threads, "overrides": overrides}
+    rec = {"key": cell_key(cell), **cell, "overrides": overrides, "commit": git_commit(), "code_hash": code_hash(),
+           "machine": {**machine(), "threads": threads},
+           "started_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+           "load_before": list(os.getloadavg())}
+    t0 = time.perf_counter()
+    rec.update(_child(spec))
+    rec["wall_seconds"] = round(time.perf_counter() - t0, 1)
+    rec["load_after"] = list(os.getloadavg())
+    return rec
+
+
+def append_cell(path: Path, rec: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        f.write(json.dumps(rec) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+# ---- the table -------------------------------------------------------------------------------
+def _stats(vals):
     import numpy as np
 
-    vals = [r[key] for r in runs if r.get(key) is not None]
+    vals = [v for v in vals if v is not None]
     if not vals:
         return None
-    return {"mean": float(np.mean(vals)), "std": float(np.std(vals)), "n": len(vals)}
+    return float(np.mean(vals)), float(np.std(vals)), len(vals)
 
 
-def _fmt(a, digits: int = 2) -> str:
-    return "–" if a is None else f"{a['mean']:.{digits}f} ± {a['std']:.{digits}f}"
+def _fmt(s, digits=2) -> str:
+    return "–" if s is None else f"{s[0]:.{digits}f} ± {s[1]:.{digits}f}"
+
+
+def _latest(records: list[dict], current_hash: Optional[str]) -> list[dict]:
+    """One record per key: the newest one with the current code hash, else the newest (stale)."""
+    by = {}
+    for r in records:
+        if "error" in r:
+            continue
+        k = r["key"]
+        cur = by.get(k)
+        fresh = r.get("code_hash") == current_hash
+        if cur is None or fresh or cur.get("code_hash") != current_hash:
+            by[k] = r
+    return list(by.values())
+
+
+def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
+    """The Table 1 markdown of whatever cells exist (see the module docstring)."""
+    cells = _latest(records, current_hash)
+    lines = ["# Joint surface atlases: Table 1 on SHREC'07 teddy / ant, cell by cell", "",
+             "Generated by `benchmarks/atlas_benchmark.py` from `atlas_cells.jsonl` (one record per finished cell: "
+             "commit, atlas code hash, machine, threads, load before/after, seconds). Values ×10⁻², mean ± std over "
+             "the seeds present (n = their count). **Eq. 6 Ch.** and **Eq. 13 EMD** are the paper's formulas "
+             "(squared distances); **Ch.** and **EMD** are the released-code variants (mean of both directions of "
+             "plain nearest-neighbour distances; mean matched plain distance), the ones whose sampling floor is "
+             "consistent with the paper's table, so the paper's figures [in brackets] are set beside those. "
+             "Normals scaled by α = 0.01. `corr.` = the paper's correspondence L2 (φ_j(ψ_i(p)) against the true "
+             "keypoint); `corr. surf.` = the same after snapping to shape j's surface (what `transfer` gives); "
+             "`L/R` = fraction of keypoints sent to the wrong side of the symmetry plane (docs/atlas.md). The floor "
+             "row is two independent samples of the input surface: differences below it are not resolved. "
+             "Every method of a table has the same training budget (wall-clock, stated in its heading); "
+             "evaluation runs outside it. Single-shape rows are on SHREC shapes, so the paper's single-shape "
+             "figures (other shapes) are never set beside them; collection rows carry the paper's SHREC figures.",
+             ""]
+    groups = sorted({(r["kind"], r["target"] if r["kind"] == "single" else r["target"], r["budget"]) for r in cells},
+                    key=lambda g: (g[0] != "collection", g[1], -g[2]))
+    for kind, target, budget in groups:
+        sel = [r for r in cells if (r["kind"], r["target"], r["budget"]) == (kind, target, budget)]
+        loads = [x for r in sel for x in (r.get("load_before", [None])[0], r.get("load_after", [None])[0])
+                 if x is not None]
+        threads = sorted({r.get("machine", {}).get("threads") for r in sel})
+        cpus = sorted({r.get("machine", {}).get("cpu") or "?" for r in sel})
+        short = " (SHORT budget: not the 30-minute target)" if kind == "collection" and budget < 1800 else ""
+        lines += [f"## {kind}: {target}, {budget:g} s per cell{short}", "",
+                  f"load average (1 min) {min(loads):.1f}-{max(loads):.1f} over these cells; torch threads "
+                  f"{threads}; {', '.join(cpus)}" if loads else "", ""]
+        paper = kind == "collection"
+        head = ["row", "preset", "n", "Eq. 6 Ch.", "Eq. 13 EMD", "Ch.", "EMD", "normal Ch.", "normal EMD"]
+        if kind == "collection":
+            head += ["corr.", "corr. surf.", "L/R"]
+        head += ["steps", "train s", "stale"]
+        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        rows = sorted({(r["method"], r["preset"]) for r in sel},
+                      key=lambda mp: (list(PAPER).index(mp[0]) if mp[0] in PAPER else 99, mp[1]))
+        for method, preset in rows:
+            rs = [r for r in sel if (r["method"], r["preset"]) == (method, preset)]
+            p = PAPER.get(method, (method,) + (None,) * 5)
+            pk = dict(zip(PAPER_KEYS, p[1:]))
+
+            def cell(k, d=2):
+                s = _stats([r.get(k) for r in rs])
+                txt = _fmt(s, d)
+                if paper and k in pk and pk[k] is not None and s is not None:
+                    txt += f" [{pk[k]}]"
+                return txt
+
+            vals = [f"{p[0]} `{method}`", preset, str(len(rs)), cell("chamfer_squared"), cell("emd_squared"),
+                    cell("chamfer"), cell("emd"), cell("normal_chamfer"), cell("normal_emd")]
+            if kind == "collection":
+                vals += [cell("correspondence_l2"), cell("correspondence_l2_surface"), cell("lr_swap_fraction")]
+            stale = sum(r.get("code_hash") != current_hash for r in rs) if current_hash else 0
+            vals += [_fmt(_stats([r.get("steps") for r in rs]), 0), _fmt(_stats([r.get("train_seconds") for r in rs]), 0),
+                     str(stale)]
+            lines.append("| " + " | ".join(vals) + " |")
+        fl = {k: _stats([r.get("floor", {}).get(k) for r in sel]) for k in ("chamfer_squared", "emd_squared",
+                                                                             "chamfer", "emd", "normal_chamfer",
+                                                                             "normal_emd")}
+        vals = ["floor (two samples of the input)", "", str(len(sel))] + [_fmt(fl[k]) for k in
+                                                                          ("chamfer_squared", "emd_squared", "chamfer",
+                                                                           "emd", "normal_chamfer", "normal_emd")]
+        vals += ["–"] * (3 if kind == "collection" else 0) + ["", "", ""]
+        lines += ["| " + " | ".join(vals) + " |", ""]
+        if kind == "collection":
+            lines += targets(sel, fl) + [""]
+    return "\n".join(lines) + "\n"
+
+
+def targets(sel: list[dict], floor: dict) -> list[str]:
+    """Issue 17's targets for one collection table, each with how far it is missed."""
+    out = ["Targets (issue 17): correspondence ≤ 2.6; Chamfer and EMD (released-code variants, the ones the paper's "
+           "figures match) no more than 10 % of (paper − floor) above the paper's figure; the full method better "
+           "than `atlasnet-1` on correspondence at this budget."]
+    best = {}
+    for r in sel:
+        best.setdefault((r["method"], r["preset"]), []).append(r)
+    for (method, preset), rs in best.items():
+        if method != "full":
+            continue
+        c = _stats([r.get("correspondence_l2") for r in rs])
+        if c:
+            out.append(f"- `full`/{preset}: correspondence {c[0]:.2f} → "
+                       + ("met" if c[0] <= 2.6 else f"missed by {c[0] - 2.6:.2f}"))
+        for k, paper in (("chamfer", 2.3), ("emd", 5.9)):
+            s, f = _stats([r.get(k) for r in rs]), floor.get(k)
+            if s and f:
+                lim = paper + 0.1 * abs(paper - f[0])
+                out.append(f"- `full`/{preset}: {k} {s[0]:.2f} (limit {lim:.2f}) → "
+                           + ("met" if s[0] <= lim else f"missed by {s[0] - lim:.2f}"))
+        an = _stats([r.get("correspondence_l2") for r in best.get(("atlasnet-1", "fast"), [])])
+        if c and an:
+            out.append(f"- `full`/{preset} vs `atlasnet-1`: {c[0]:.2f} vs {an[0]:.2f} → "
+                       + ("better" if c[0] < an[0] else f"worse by {c[0] - an[0]:.2f}"))
+    return out
+
+
+# ---- main ------------------------------------------------------------------------------------
+def _deadline(text: Optional[str]) -> Optional[float]:
+    """``HH:MM`` UTC (today, or tomorrow if already past) → a time.time() value."""
+    if not text:
+        return None
+    now = _dt.datetime.now(_dt.timezone.utc)
+    hh, mm = (int(x) for x in text.split(":"))
+    t = now.replace(hour=hh, minute=mm, second=0, microsecond=0)
+    if t < now - _dt.timedelta(hours=12):
+        t += _dt.timedelta(days=1)
+    return t.timestamp()
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--one", help=argparse.SUPPRESS)
     ap.add_argument("--data", type=Path, default=DATA, help="folder with the SHREC'07 {name}_{k}.obj/.vts files")
-    ap.add_argument("--collections", nargs="+", default=["teddy", "ant"])
-    ap.add_argument("--shapes-per-collection", type=int, default=4)
-    ap.add_argument("--single-shapes", type=int, default=1, help="shapes per collection fitted alone (default 1)")
-    ap.add_argument("--methods", nargs="+", default=list(PAPER), choices=list(PAPER))
+    ap.add_argument("--cells", type=Path, default=RESULTS / "atlas_cells.jsonl")
+    ap.add_argument("--table", type=Path, default=None, help="markdown output (default: beside --cells, .md)")
+    ap.add_argument("--budget-collection", type=float, default=1800.0)
+    ap.add_argument("--budget-single", type=float, default=600.0)
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3])
-    ap.add_argument("--preset", default="fast", choices=["fast", "paper"])
-    ap.add_argument("--budget-single", type=float, default=600.0, help="seconds per single-shape run")
-    ap.add_argument("--budget-collection", type=float, default=1800.0, help="seconds per collection run")
-    ap.add_argument("--override", default="{}", help="JSON dict of AtlasConfig overrides for every run")
-    ap.add_argument("--no-single", action="store_true")
-    ap.add_argument("--no-collection", action="store_true")
+    ap.add_argument("--collections", nargs="+", default=list(COLLECTIONS))
+    ap.add_argument("--only", nargs="+", default=None, metavar="METHOD", help="only cells of these methods")
+    ap.add_argument("--kinds", nargs="+", default=["collection", "single"], choices=["collection", "single"])
+    ap.add_argument("--override", default="{}", help="JSON AtlasConfig overrides for every cell (recorded)")
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "atlas"))
-    ap.add_argument("--merge", nargs="+", default=[], metavar="JSON",
-                    help="earlier result files whose rows are kept (before this run's rows) in the output")
+    ap.add_argument("--limit", type=int, default=None, help="run at most this many cells")
+    ap.add_argument("--deadline", default=None, help="HH:MM UTC: start no cell that could not finish by then")
+    ap.add_argument("--force", action="store_true", help="run cells even when done with the current code")
+    ap.add_argument("--render", action="store_true", help="only render the table from the cells file")
+    ap.add_argument("--dry-run", action="store_true", help="print the cells that would run")
     args = ap.parse_args(argv)
     if args.one:
         print(json.dumps(run_one(json.loads(args.one))))
         return 0
+    table = args.table or args.cells.with_suffix(".md")
+    h = code_hash()
+    todo = [c for c in plan(budget_collection=args.budget_collection, budget_single=args.budget_single,
+                            seeds=args.seeds, collections=args.collections)
+            if c["kind"] in args.kinds and (args.only is None or c["method"] in args.only)]
     overrides = json.loads(args.override)
-    load0 = os.getloadavg()
-    rows = []
-    t_all = time.perf_counter()
-    for coll in args.collections:
-        files = [args.data / f"{coll}_{k}.obj" for k in range(1, args.shapes_per_collection + 1)]
-        kps = [str(f.with_suffix(".vts")) for f in files]
-        for method in args.methods:
-            settings = []
-            if not args.no_single:
-                settings.append(("single", [[str(f)] for f in files[: args.single_shapes]], None,
-                                 args.budget_single))
-            if not args.no_collection:
-                settings.append(("collection", [[str(f) for f in files]], kps, args.budget_collection))
-            for kind, groups, kp, budget in settings:
-                runs = []
-                for seed in args.seeds:
-                    for g in groups:
-                        spec = {"shapes": g, "method": method, "preset": args.preset, "seed": seed,
-                                "budget": budget, "keypoints": kp, "overrides": overrides, "threads": args.threads}
-                        r = _child(spec)
-                        r["seed"] = seed
-                        runs.append(r)
-                        print(f"{coll} {kind} {method} seed {seed}: "
-                              + (r.get("error") or f"chamfer {r['chamfer']:.2f} emd {r['emd']:.2f} "
-                                 f"nCh {r['normal_chamfer']:.2f} nEMD {r['normal_emd']:.2f} corr "
-                                 f"{r['correspondence_l2'] if r['correspondence_l2'] is None else round(r['correspondence_l2'], 2)}"
-                                 f" ({r['train_seconds']} s, {r['steps']} steps)"), flush=True)
-                ok = [r for r in runs if "error" not in r]
-                row = {"collection": coll, "kind": kind, "method": method, "budget_s": budget,
-                       "preset": args.preset, "overrides": overrides, "runs": runs,
-                       **{k: _agg(ok, k) for k in KEYS + ("chamfer_squared", "train_seconds", "peak_rss_mb",
-                                                          "steps")}}
-                rows.append(row)
-    merged = []
-    for f in args.merge:
-        old = json.loads(Path(f).read_text())
-        for r in old["rows"]:
-            r.setdefault("budget_s", old["budget_single_s"] if r["kind"] == "single" else old["budget_collection_s"])
-            r.setdefault("preset", old.get("preset")), r.setdefault("overrides", old.get("overrides"))
-            r.setdefault("load_average", [old.get("load_average_start"), old.get("load_average_end")])
-            merged.append(r)
-    for r in rows:
-        r["load_average"] = [load0, os.getloadavg()]
-    rows = merged + rows
-    load1 = os.getloadavg()
-    doc = {"preset": args.preset, "seeds": args.seeds, "budget_single_s": args.budget_single,
-           "budget_collection_s": args.budget_collection, "overrides": overrides,
-           "load_average_start": load0, "load_average_end": load1, "total_seconds": round(time.perf_counter() - t_all),
-           "paper_shrec": {m: dict(zip(("row",) + KEYS, v)) for m, v in PAPER.items()}, "rows": rows}
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(doc, indent=1))
-    lines = ["# Joint surface atlases: Table 1 on SHREC'07 teddy / ant", "",
-             f"Each table says its preset, budget and seeds. Collections of {args.shapes_per_collection} shapes. "
-             f"Load average (1 min) at start {load0[0]:.2f}, at end {load1[0]:.2f} of the last invocation (2 shared "
-             "cores; times are inflated when others run). Values ×10⁻², mean ± std over seeds; in brackets the "
-             "paper's SHREC number for "
-             "the same row (its collections of ant, teddy, cups, armadillo; 4 shapes each). Chamfer = mean of the "
-             "two directions of nearest-neighbour distances, EMD = mean matched distance (see "
-             "neuralatlas/atlas/evaluate.py for why these variants match the paper's table).", ""]
-    colls = list(dict.fromkeys([r["collection"] for r in rows]))
-    for coll in colls:
-        for kind in ("single", "collection"):
-            sel = [r for r in rows if r["collection"] == coll and r["kind"] == kind]
-            if not sel:
+    stop_at = _deadline(args.deadline)
+    ran = 0
+    if not args.render:
+        for c in todo:
+            done = done_keys(read_cells(args.cells), h)
+            if cell_key(c) in done and not args.force:
+                print(f"skip {cell_key(c)} (done with code {h})", flush=True)
                 continue
-            budgets = sorted({f"{r['budget_s']:g} s" for r in sel})
-            presets = sorted({str(r.get("preset")) for r in sel})
-            seeds = sorted({run.get("seed") for r in sel for run in r["runs"]})
-            loads = [r.get("load_average") for r in sel if r.get("load_average")]
-            load_txt = (f", load average {min(l[0][0] for l in loads if l[0]):.1f}-"
-                        f"{max(l[1][0] for l in loads if l[1]):.1f}") if loads and all(l[0] and l[1] for l in loads) else ""
-            lines += [f"## {coll}: {kind}", "",
-                      f"preset {', '.join(presets)}, budget {', '.join(budgets)} per run, seeds {seeds}, "
-                      f"overrides {sel[0].get('overrides')}{load_txt}", "",
-                      "| row | Chamfer | EMD | normal Ch. | normal EMD | corresp. L2 | Eq. 6 Chamfer | steps | "
-                      "train s | peak MB |", "|---|---|---|---|---|---|---|---|---|---|"]
-            for r in sel:
-                p = PAPER[r["method"]]
-                cells = [f"{_fmt(r[k])} [{p[1 + i]}]" if not (k == "correspondence_l2" and r[k] is None)
-                         else "–" for i, k in enumerate(KEYS)]
-                lines.append(f"| {p[0]} `{r['method']}` | " + " | ".join(cells)
-                             + f" | {_fmt(r['chamfer_squared'])} | {_fmt(r['steps'], 0)} | {_fmt(r['train_seconds'], 0)}"
-                             f" | {_fmt(r['peak_rss_mb'], 0)} |")
-            lines.append("")
-    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
-    print(f"wrote {out.with_suffix('.md')} and {out.with_suffix('.json')}")
+            if args.limit is not None and ran >= args.limit:
+                break
+            # a cell needs its budget plus set-up and evaluation (about 2 min for a collection)
+            need = c["budget"] + (150 if c["kind"] == "collection" else 60)
+            if stop_at is not None and time.time() + need > stop_at:
+                print(f"stop: {cell_key(c)} needs ~{need:.0f} s, past the deadline", flush=True)
+                break
+            if args.dry_run:
+                print(f"would run {cell_key(c)}")
+                ran += 1
+                continue
+            print(f"run {cell_key(c)} …", flush=True)
+            rec = run_cell(c, data=args.data, threads=args.threads, overrides=overrides)
+            append_cell(args.cells, rec)
+            ran += 1
+            print(f"  {rec.get('error') or {k: rec.get(k) for k in ('chamfer', 'emd', 'correspondence_l2', 'train_seconds')}}",
+                  flush=True)
+            table.write_text(render(read_cells(args.cells), current_hash=h))
+    table.parent.mkdir(parents=True, exist_ok=True)
+    table.write_text(render(read_cells(args.cells), current_hash=h))
+    print(f"wrote {table} ({ran} cell(s) run)")
     return 0
 
 

@@ -18,6 +18,14 @@ distribution P and mapped with φ̃ (points and normals from the Jacobian), and
   (i, j), ``q = φ̃_j(ψ_i(p))`` against j's keypoint, mean ‖q − q_gt‖ over
   keypoints, then the mean over pairs (normalised coordinates of j).
 
+* ``correspondence_l2_surface`` (ours, what a user gets from ``transfer``): the
+  same mean, with each ``q`` snapped to shape j's surface (closest point on
+  its mesh, or nearest cloud point);
+* ``lr_swap_fraction`` (ours) on bilaterally symmetric keypoint sets (SHREC's
+  teddy and ant): the fraction of keypoints sent to the wrong side of shape
+  j's symmetry plane, see :func:`symmetry_plane` and :func:`side_swaps`
+  (``None`` when the keypoints are not mirror-symmetric).
+
 ``floor`` holds the same metrics between two independent 2000-point samples
 of the input surface: no reconstruction can beat it on average. The headline
 keys use the variant whose floor is consistent with the paper's table: on the
@@ -40,7 +48,7 @@ import numpy as np
 from ..io.keypoints import KeypointError, read_keypoints
 
 __all__ = ["PAPER_SHREC", "HEADLINE", "point_set_metrics", "emd_assignment", "evaluate_atlas",
-           "read_atlas_keypoints", "UNITS"]
+           "read_atlas_keypoints", "UNITS", "symmetry_plane", "keypoint_sides", "side_swaps", "snap_to_surface"]
 
 UNITS = 100.0  # values are reported ×10⁻², i.e. multiplied by 100
 #: normals are reported scaled by the paper's α, whatever α an atlas was trained with
@@ -111,9 +119,92 @@ def read_atlas_keypoints(atlas, files: Sequence[str | Path]) -> list[np.ndarray]
     return out
 
 
+#: a keypoint set is called mirror-symmetric when its reflection matches it to within this
+#: fraction of its RMS radius (measured: SHREC teddies 0.11-0.29, ants 0.07-0.14; see docs/atlas.md)
+SYMMETRY_TOLERANCE = 0.35
+#: keypoints closer to the plane than this fraction of the RMS radius have no side
+SIDE_MARGIN = 0.05
+
+
+def _reflect(P: np.ndarray, n: np.ndarray, c: np.ndarray) -> np.ndarray:
+    return P - 2.0 * ((P - c) @ n)[:, None] * n[None]
+
+
+def symmetry_plane(P: np.ndarray, *, iterations: int = 5) -> dict:
+    """The mirror plane of a keypoint set ``P: (K, 3)``, from its mirror pairs.
+
+    Candidates: the three principal axes of ``P`` as plane normals through its centroid.
+    For each, the reflected set is matched one-to-one to ``P`` (Hungarian, squared
+    distances), giving mirror pairs ``k ↔ π(k)``; the best candidate is refined by
+    alternating (normal = mean of the sign-aligned pair differences ``p_k − p_π(k)``,
+    centre = mean of ``(p_k + p_π(k)) / 2``; re-match). Returns ``normal (3,)`` (unit),
+    ``center (3,)``, ``pairs (K,)`` (π), ``residual`` (mean ‖reflect(p_k) − p_π(k)‖ over
+    the RMS radius) and ``symmetric`` (residual ≤ :data:`SYMMETRY_TOLERANCE`).
+    """
+    P = np.asarray(P, dtype=np.float64)
+    c0 = P.mean(0)
+    rms = float(np.sqrt(((P - c0) ** 2).sum(1).mean())) or 1.0
+    _, _, Vt = np.linalg.svd(P - c0, full_matrices=False)
+    best = None
+    for n in Vt:
+        c = c0.copy()
+        for _ in range(iterations):
+            pi = emd_assignment(_reflect(P, n, c), P, squared=True)
+            d = P - P[pi]
+            moved = np.linalg.norm(d, axis=1) > 1e-9 * rms
+            if moved.any():
+                sgn = np.sign(d[moved] @ n)
+                sgn[sgn == 0] = 1.0
+                m = (d[moved] * sgn[:, None]).sum(0)
+                if np.linalg.norm(m) > 0:
+                    n = m / np.linalg.norm(m)
+            c = 0.5 * (P + P[pi]).mean(0)
+        pi = emd_assignment(_reflect(P, n, c), P, squared=True)
+        res = float(np.linalg.norm(_reflect(P, n, c) - P[pi], axis=1).mean()) / rms
+        if best is None or res < best["residual"]:
+            best = {"normal": n, "center": c, "pairs": pi, "residual": res, "rms": rms}
+    best["symmetric"] = best["residual"] <= SYMMETRY_TOLERANCE
+    return best
+
+
+def keypoint_sides(P: np.ndarray, plane: dict, *, margin: float = SIDE_MARGIN) -> np.ndarray:
+    """Side of each point ``P: (K, 3)`` of ``plane``: +1 / −1, or 0 within ``margin`` × RMS radius of it."""
+    d = (np.asarray(P, dtype=np.float64) - plane["center"]) @ plane["normal"]
+    s = np.sign(d)
+    s[np.abs(d) <= margin * plane["rms"]] = 0
+    return s.astype(np.int64)
+
+
+def side_swaps(Q: np.ndarray, P_gt: np.ndarray, plane: dict) -> tuple[int, int]:
+    """``(wrong, counted)``: of the keypoints whose true position ``P_gt`` has a side, how many of the
+    transferred points ``Q`` lie strictly on the other side of ``plane`` (the plane of P_gt's shape)."""
+    s_gt = keypoint_sides(P_gt, plane)
+    d = (np.asarray(Q, dtype=np.float64) - plane["center"]) @ plane["normal"]
+    has = (s_gt != 0) & (plane["pairs"] != np.arange(len(P_gt)))
+    return int(((np.sign(d) * s_gt < 0) & has).sum()), int(has.sum())
+
+
+def snap_to_surface(shape, Q: np.ndarray) -> np.ndarray:
+    """Closest points on ``shape`` (normalised coordinates) to ``Q: (N, 3)``: on its mesh, or its nearest cloud point."""
+    Q = np.ascontiguousarray(Q, dtype=np.float64)
+    if shape.kind == "mesh":
+        import igl
+
+        _, _, C = igl.point_mesh_squared_distance(Q, np.ascontiguousarray(shape.V), np.ascontiguousarray(shape.F))
+        return np.asarray(C)
+    from scipy.spatial import cKDTree
+
+    return shape.points[cKDTree(shape.points).query(Q)[1]]
+
+
 def evaluate_atlas(atlas, *, points: int = 2000, keypoints: Optional[Sequence[str | Path]] = None,
-                   seed: int = 0, emd: bool = True) -> dict:
-    """Table 1 metrics of an atlas (means over shapes / ordered pairs, ×10⁻²) and ``per_shape`` rows."""
+                   seed: int = 0, emd: bool = True, device: Optional[str] = None) -> dict:
+    """Table 1 metrics of an atlas (means over shapes / ordered pairs, ×10⁻²) and ``per_shape`` rows.
+
+    ``device``: where the networks run (``"cpu"``, ``"cuda"``, ``"auto"``; the atlas is moved there).
+    """
+    if device is not None:
+        atlas.to(device)
     rng = np.random.default_rng(seed)
     per_shape = []
     for i, sh in enumerate(atlas.shapes):
@@ -136,18 +227,36 @@ def evaluate_atlas(atlas, *, points: int = 2000, keypoints: Optional[Sequence[st
     doc.setdefault("normal_emd", None)
     doc["floor"] = {k: float(np.mean([r["floor"][k] for r in per_shape])) for k in per_shape[0]["floor"]}
     doc["correspondence_l2"] = None
+    doc["correspondence_l2_surface"] = None
+    doc["lr_swap_fraction"] = None
     if keypoints:
         kps = read_atlas_keypoints(atlas, keypoints)
+        planes = [symmetry_plane(P) for P in kps]
+        doc["symmetry"] = [{"shape": sh.name, "residual": round(pl["residual"], 4), "symmetric": bool(pl["symmetric"]),
+                            "normal": pl["normal"].round(4).tolist(),
+                            "sided_keypoints": int((keypoint_sides(kp, pl) != 0).sum())}
+                           for sh, pl, kp in zip(atlas.shapes, planes, kps)]
+        symmetric = all(pl["symmetric"] for pl in planes)
         pairs = []
         for i in range(atlas.n_shapes):
             for j in range(atlas.n_shapes):
                 if i == j:
                     continue
                 q = atlas.correspond(i, j, kps[i], seed=seed)
-                pairs.append({"from": atlas.shapes[i].name, "to": atlas.shapes[j].name,
-                              "l2": UNITS * float(np.linalg.norm(q - kps[j], axis=1).mean())})
+                qs = snap_to_surface(atlas.shapes[j], q)
+                rec = {"from": atlas.shapes[i].name, "to": atlas.shapes[j].name,
+                       "l2": UNITS * float(np.linalg.norm(q - kps[j], axis=1).mean()),
+                       "l2_surface": UNITS * float(np.linalg.norm(qs - kps[j], axis=1).mean())}
+                if symmetric:
+                    wrong, counted = side_swaps(qs, kps[j], planes[j])
+                    rec["swapped"], rec["sided"] = wrong, counted
+                pairs.append(rec)
         doc["pairs"] = pairs
         if pairs:
             doc["correspondence_l2"] = float(np.mean([p["l2"] for p in pairs]))
+            doc["correspondence_l2_surface"] = float(np.mean([p["l2_surface"] for p in pairs]))
+            if symmetric:
+                doc["lr_swap_fraction"] = float(sum(p["swapped"] for p in pairs)
+                                                / max(sum(p["sided"] for p in pairs), 1))
     doc["paper_shrec"] = dict(PAPER_SHREC)
     return doc

@@ -151,7 +151,12 @@ _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short":
 
 
 def _read_ply_points(path: Path):
-    """(points, normals or None) of a PLY without faces; None if the PLY has faces (a mesh)."""
+    """(points, normals or None) of a PLY without faces; None if the PLY is a mesh (faces or triangle
+    strips: :func:`neuralatlas.geometry.io.read_mesh` reads it, or says why not).
+
+    Raises MeshError for a malformed header (a count that is not a number, an unknown
+    property type) or a body shorter than the header promises.
+    """
     with open(path, "rb") as f:
         if f.readline().strip() != b"ply":
             raise MeshError(f"{path}: not a PLY file")
@@ -163,19 +168,25 @@ def _read_ply_points(path: Path):
             t = line.decode("ascii", "replace").split()
             if not t:
                 continue
-            if t[0] == "format":
+            if t[0] == "format" and len(t) > 1:
                 fmt = t[1]
             elif t[0] == "element":
+                if len(t) < 3 or not t[2].isdigit():
+                    raise MeshError(f"{path}: PLY header line {line.decode('ascii', 'replace').strip()!r}: "
+                                    "the element count is not a non-negative integer")
                 cur = [t[1], int(t[2]), []]
                 elements.append(cur)
             elif t[0] == "property" and cur is not None:
-                if t[1] == "list":
+                if len(t) >= 5 and t[1] == "list":
                     cur[2].append((t[4], None))
-                else:
+                elif len(t) >= 3 and t[1] in _PLY_TYPES:
                     cur[2].append((t[2], t[1]))
+                else:
+                    raise MeshError(f"{path}: PLY header line {line.decode('ascii', 'replace').strip()!r}: "
+                                    "unknown property type")
             elif t[0] == "end_header":
                 break
-        if any(e[0] == "face" and e[1] > 0 for e in elements):
+        if any(e[0] in ("face", "tristrips", "strip", "strips") and e[1] > 0 for e in elements):
             return None
         if not elements or elements[0][0] != "vertex":
             raise MeshError(f"{path}: PLY has no vertex element first")
@@ -184,12 +195,22 @@ def _read_ply_points(path: Path):
             raise MeshError(f"{path}: list properties on vertices are not supported")
         names = [p for p, _ in props]
         if fmt == "ascii":
-            A = np.loadtxt(f, max_rows=n, ndmin=2)
+            try:
+                A = np.loadtxt(f, max_rows=n, ndmin=2) if n else np.zeros((0, len(names)))
+            except ValueError as exc:
+                raise MeshError(f"{path}: PLY vertex rows are not numbers ({exc})") from None
+            if A.shape[0] < n or (n and A.shape[1] < len(names)):
+                raise MeshError(f"{path}: truncated PLY: the header promises {n} vertices, the body has "
+                                f"{A.shape[0]} complete rows")
             cols = {p: A[:, k] for k, p in enumerate(names)}
         elif fmt in ("binary_little_endian", "binary_big_endian"):
             end = "<" if fmt == "binary_little_endian" else ">"
             dt = np.dtype([(p, end + _PLY_TYPES[tp]) for p, tp in props])
-            A = np.frombuffer(f.read(n * dt.itemsize), dtype=dt, count=n)
+            buf = f.read(n * dt.itemsize)
+            if len(buf) < n * dt.itemsize:
+                raise MeshError(f"{path}: truncated PLY: the header promises {n} vertices "
+                                f"({n * dt.itemsize} bytes), the body has {len(buf)} bytes")
+            A = np.frombuffer(buf, dtype=dt, count=n)
             cols = {p: A[p].astype(np.float64) for p in names}
         else:
             raise MeshError(f"{path}: unknown PLY format {fmt!r}")

@@ -29,13 +29,14 @@ def nearest_neighbours(X: Tensor, Y: Tensor, *, method: str = "auto", chunk: int
     """Index into ``Y`` of the nearest point of each row of ``X``: ``(N,)`` int64 (no gradient).
 
     ``method``: ``"kdtree"`` (scipy cKDTree), ``"cdist"`` (chunked brute force) or
-    ``"auto"`` (k-d tree for dimension ≤ 8 and more than 10⁵ pairs, else brute force;
+    ``"auto"`` (on the CPU: k-d tree for dimension ≤ 8 and more than 10⁵ pairs, else brute force;
     the tree is 2× faster than brute force at 2000 × 2000 points in 6D).
     """
     if X.shape[1] != Y.shape[1]:
         raise ValueError(f"point dimensions differ: {X.shape[1]} vs {Y.shape[1]}")
     if method == "auto":
-        method = "kdtree" if (X.shape[1] <= 8 and X.shape[0] * Y.shape[0] > 100_000) else "cdist"
+        method = ("kdtree" if (X.device.type == "cpu" and X.shape[1] <= 8 and X.shape[0] * Y.shape[0] > 100_000)
+                  else "cdist")  # on a GPU the brute force stays on the device
     if method == "kdtree":
         from scipy.spatial import cKDTree
 

@@ -96,3 +96,38 @@ class AtlasModel(nn.Module):
 
     def spec_dict(self) -> dict:
         return asdict(self.spec)
+
+    @torch.no_grad()
+    def warm_start_from(self, single: "AtlasModel") -> None:
+        """Ours (not in the paper): start every shape of this collection as the single-shape atlas ``single``.
+
+        The domain (means), φ and ψ are copied; the first layer's weights on the latent-code
+        inputs are set to zero, so at step 0 every ``φ_i = φ`` and ``ψ_i = ψ`` of ``single``
+        (the codes keep their random values and start to matter as those weights move away from
+        zero). ``single`` must have the same sizes and switches and no codes.
+        """
+        a, b = self.spec, single.spec
+        same = ("K", "domain", "patches", "hidden", "layers", "beta", "chart_map")
+        bad = [k for k in same if getattr(a, k) != getattr(b, k)]
+        if bad or b.latent_dim != 0:
+            from ..errors import NeuralAtlasError
+
+            raise NeuralAtlasError("a warm start needs a single-shape atlas of the same sizes and switches"
+                                   + (f" (differs in {', '.join(bad)})" if bad else " (it has latent codes)"))
+        if self.domain.learnable:
+            self.domain.means.copy_(single.domain.means)
+        for dst, src in zip(self.phis, single.phis):
+            _copy_mlp(dst, src, 2)
+        if self.psi is not None:
+            _copy_mlp(self.psi, single.psi, 6)
+
+
+def _copy_mlp(dst: MLP, src: MLP, n_in: int) -> None:
+    """Copy ``src`` into ``dst`` whose first layer has extra (code) inputs after the first ``n_in``: zeroed."""
+    for k, (a, b) in enumerate(zip(dst.linears, src.linears)):
+        if k == 0:
+            a.weight.zero_()
+            a.weight[:, :n_in].copy_(b.weight)
+        else:
+            a.weight.copy_(b.weight)
+        a.bias.copy_(b.bias)

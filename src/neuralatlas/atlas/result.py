@@ -51,6 +51,18 @@ class SurfaceAtlas:
         return float(self.model.spec.alpha)
 
     @property
+    def device(self) -> torch.device:
+        """Where the networks are (see :meth:`to`); inputs and outputs stay numpy on the CPU."""
+        return next(self.model.parameters()).device
+
+    def to(self, device) -> "SurfaceAtlas":
+        """Move the networks to ``device`` (``"cpu"``, ``"cuda"``, ``"auto"``) in place; returns self."""
+        from .train import resolve_device
+
+        self.model.to(resolve_device(str(device)))
+        return self
+
+    @property
     def has_chart(self) -> bool:
         return self.model.psi is not None
 
@@ -76,10 +88,11 @@ class SurfaceAtlas:
                         ) -> tuple[np.ndarray, np.ndarray]:
         """φ_i at domain points ``uv (N, 2)`` → (normalised points (N, 3), unit normals (N, 3))."""
         i = self._check(i)
-        x = torch.as_tensor(np.asarray(uv), dtype=torch.float32)
-        p = None if patch is None else torch.as_tensor(np.asarray(patch), dtype=torch.int64)
+        dev = self.device
+        x = torch.as_tensor(np.asarray(uv), dtype=torch.float32, device=dev)
+        p = None if patch is None else torch.as_tensor(np.asarray(patch), dtype=torch.int64, device=dev)
         xyz, n, _ = self.model.phi(x, i, p)  # the Jacobian is propagated by hand: no autograd needed
-        return xyz.double().numpy(), (n / self.alpha).double().numpy()
+        return xyz.double().cpu().numpy(), (n / self.alpha).double().cpu().numpy()
 
     @torch.no_grad()
     def chart(self, i: int, xyz: np.ndarray, normals: np.ndarray) -> np.ndarray:
@@ -87,9 +100,9 @@ class SurfaceAtlas:
         i = self._check(i)
         if not self.has_chart:
             raise NeuralAtlasError("this atlas was learned without a chart map ψ (method without ψ)")
-        P = torch.as_tensor(np.asarray(xyz), dtype=torch.float32)
-        N = torch.as_tensor(np.asarray(normals), dtype=torch.float32) * self.alpha
-        return self.model.chart(P, N, i).double().numpy()
+        P = torch.as_tensor(np.asarray(xyz), dtype=torch.float32, device=self.device)
+        N = torch.as_tensor(np.asarray(normals), dtype=torch.float32, device=self.device) * self.alpha
+        return self.model.chart(P, N, i).double().cpu().numpy()
 
     @torch.no_grad()
     def sample(self, i: int, n: int, *, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -99,6 +112,7 @@ class SurfaceAtlas:
         """
         g = torch.Generator().manual_seed(seed)
         x, patch = self.model.domain.sample(n, generator=g)
+        x, patch = x.cpu(), patch.cpu()
         P, N = self.parametrisation(i, x.numpy(), patch.numpy())
         return x.double().numpy(), patch.numpy(), P, N
 

@@ -42,7 +42,7 @@ from .inputs import Shape
 from .losses import CHAMFER_VARIANTS, chamfer, cycle_2d, cycle_6d, isometric_energy
 from .model import AtlasModel, AtlasSpec
 
-__all__ = ["AtlasConfig", "atlas_config", "PRESETS", "METHODS", "fit_atlas", "atlas_loss"]
+__all__ = ["AtlasConfig", "atlas_config", "PRESETS", "METHODS", "fit_atlas", "atlas_loss", "resolve_device"]
 
 logger = logging.getLogger(__name__)
 
@@ -61,6 +61,14 @@ class AtlasConfig:
     Optimisation: Adam ``lr`` with a cosine to ``lr * final_lr_ratio``; ``steps``
     (exact, reproducible) or ``budget_s`` seconds (:class:`~neuralatlas.maps.schedule.StepBudget`).
     ``pool``: surface samples drawn once per shape, from which each step takes M.
+    ``device``: ``"cpu"``, ``"cuda"`` (or ``"cuda:N"``) or ``"auto"`` (CUDA when present).
+    ``deterministic``: ``torch.use_deterministic_algorithms`` during training (None: on for
+    ``steps`` runs, which are then bit-reproducible at any thread count).
+
+    Ours, not in the paper (off in ``paper`` and ``fast``): ``warm_start`` fits a single-shape
+    atlas of shape 0 for ``warm_start_share`` of the budget (or steps) and starts the collection
+    from it (:meth:`~neuralatlas.atlas.model.AtlasModel.warm_start_from`): every shape starts in
+    the same chart layout.
     """
 
     name: str = "fast"
@@ -92,6 +100,9 @@ class AtlasConfig:
     budget_s: float = 600.0
     pool: int = 100_000
     device: str = "cpu"
+    warm_start: bool = False
+    warm_start_share: float = 0.25
+    deterministic: Optional[bool] = None
 
     def __post_init__(self):
         if self.domain not in DOMAIN_KINDS:
@@ -103,6 +114,8 @@ class AtlasConfig:
             raise NeuralAtlasError("points ≥ 3, components ≥ 1 and patches ≥ 1 are required")
         if self.chart_map and self.patches > 1:
             raise NeuralAtlasError("a chart map ψ needs a single patch (patches=1)")
+        if not 0.0 < self.warm_start_share < 1.0:
+            raise NeuralAtlasError(f"warm_start_share must be in (0, 1) (got {self.warm_start_share})")
 
     @property
     def cycle_weight(self) -> float:
@@ -122,7 +135,12 @@ def _paper() -> AtlasConfig:
                        alpha=0.01, lr=5e-3, budget_s=3600.0)
 
 
-PRESETS: dict[str, Callable[[], AtlasConfig]] = {"fast": _fast, "paper": _paper}
+def _fast_warm() -> AtlasConfig:
+    return AtlasConfig(name="fast-warm", warm_start=True)
+
+
+#: ``paper`` and ``fast`` are the paper's formulation; ``fast-warm`` adds our warm start (collections)
+PRESETS: dict[str, Callable[[], AtlasConfig]] = {"fast": _fast, "paper": _paper, "fast-warm": _fast_warm}
 
 _OFF = dict(normals=False, repulsion=False, chart_map=False, isometric=False)
 METHODS: dict[str, dict] = {
@@ -176,7 +194,7 @@ def atlas_loss(model: AtlasModel, pools: Sequence[torch.Tensor], config: AtlasCo
     total = 0.0
     for s, pool in enumerate(pools):
         x, patch = dom.sample(M, generator=generator, per_component=per_comp)
-        y6 = pool[torch.randint(0, pool.shape[0], (M,), generator=generator)]
+        y6 = pool[torch.randint(0, pool.shape[0], (M,), generator=generator).to(pool.device)]
         xyz, n, J = model.phi(x, s, patch)
         if config.normals:
             l6 = chamfer(torch.cat([xyz, n], 1), y6, variant=config.chamfer)
@@ -204,54 +222,107 @@ def atlas_loss(model: AtlasModel, pools: Sequence[torch.Tensor], config: AtlasCo
     return total, terms
 
 
+def resolve_device(device: Optional[str]) -> torch.device:
+    """``"cpu"``, ``"cuda[:N]"`` or ``"auto"`` (CUDA when present) → a torch.device.
+
+    Raises NeuralAtlasError for CUDA on a machine without it, or an unknown name.
+    """
+    name = (device or "cpu").strip().lower()
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cpu":
+        return torch.device("cpu")
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise NeuralAtlasError(f"device {device!r} asked for, but this torch build sees no CUDA device")
+        try:
+            return torch.device(name)
+        except RuntimeError:
+            pass
+    raise NeuralAtlasError(f"unknown device {device!r}; choose cpu, cuda, cuda:N or auto")
+
+
 def fit_atlas(shapes: Sequence[Shape], config: Optional[AtlasConfig] = None, *, seed: int = 0,
+              device: Optional[str] = None, init=None,
               progress: Optional[Callable[[int, dict], None]] = None, command: str = ""):
     """Learn one atlas for ``shapes`` (one shape, or a collection with a shared domain).
 
-    Returns a :class:`~neuralatlas.atlas.result.SurfaceAtlas`.
+    ``device`` overrides ``config.device`` (``"cpu"``, ``"cuda"``, ``"auto"``). ``init``: a
+    single-shape :class:`~neuralatlas.atlas.result.SurfaceAtlas` (same sizes) to start every
+    shape from (ours); with ``config.warm_start`` and no ``init``, shape 0 is fitted alone first
+    for ``warm_start_share`` of the budget. Returns a :class:`~neuralatlas.atlas.result.SurfaceAtlas`.
     """
     from .result import SurfaceAtlas
 
     if not shapes:
         raise NeuralAtlasError("give at least one shape")
     config = config or atlas_config()
-    torch.manual_seed(seed)
-    gen = torch.Generator().manual_seed(seed)
-    rng = np.random.default_rng(seed)
-    dev = torch.device(config.device)
-    pools = []
-    for sh in shapes:
-        P, N = sh.sample(config.pool, rng)
-        pools.append(torch.as_tensor(np.c_[P, config.alpha * N], dtype=torch.float32, device=dev))
-    model = AtlasModel(_spec(config, len(shapes)), generator=gen).to(dev)
-    opt = torch.optim.Adam(model.parameters(), lr=config.lr)
-    # plan the step count from 50 steps, not 10: the first steps (φ collapsed to a point, cold caches) are slow
-    budget = StepBudget(steps=config.steps, budget_s=config.budget_s, final_ratio=config.final_lr_ratio,
-                        calibration_steps=50)
-    history: list[dict] = []
-    step, skipped, t0 = 0, 0, time.perf_counter()
-    log_every = 50
-    while not budget.done(step):
-        for g in opt.param_groups:
-            g["lr"] = config.lr * budget.scale(step)
-        opt.zero_grad(set_to_none=True)
-        loss, terms = atlas_loss(model, pools, config, gen)
-        loss.backward()
-        if finite_gradients(model):
-            opt.step()
-        else:
-            skipped += 1
-        if step % log_every == 0:
-            rec = {"step": step, "loss": float(loss.detach()), "seconds": round(time.perf_counter() - t0, 3), **terms}
-            history.append(rec)
-            logger.info("atlas step %d: %s", step, rec)
-            if progress is not None:
-                progress(step, rec)
-        step += 1
-    if history and history[-1]["step"] != step - 1 and step > 0:  # the last step's losses too
-        history.append({"step": step - 1, "loss": float(loss.detach()),
-                        "seconds": round(time.perf_counter() - t0, 3), **terms})
-    seconds = time.perf_counter() - t0
+    dev = resolve_device(device or config.device)
+    det = config.deterministic if config.deterministic is not None else config.steps is not None
+    was_det = torch.are_deterministic_algorithms_enabled()
+    torch.use_deterministic_algorithms(bool(det) or was_det)
+    try:
+        t_start = time.perf_counter()
+        warm_train = None
+        steps, budget_s = config.steps, config.budget_s
+        if init is None and config.warm_start and len(shapes) > 1:
+            share = config.warm_start_share
+            sub = replace(config, warm_start=False,
+                          steps=None if steps is None else max(1, round(share * steps)),
+                          budget_s=share * budget_s)
+            init = fit_atlas([shapes[0]], sub, seed=seed, device=str(dev), command=command)
+            warm_train = dict(init.train, shape=shapes[0].name)
+            if steps is not None:
+                steps = max(1, steps - sub.steps)
+            budget_s = max(budget_s - (time.perf_counter() - t_start), 1e-3)
+        torch.manual_seed(seed)
+        gen = torch.Generator().manual_seed(seed)
+        rng = np.random.default_rng(seed)
+        pools = []
+        for sh in shapes:
+            P, N = sh.sample(config.pool, rng)
+            pools.append(torch.as_tensor(np.c_[P, config.alpha * N], dtype=torch.float32, device=dev))
+        model = AtlasModel(_spec(config, len(shapes)), generator=gen)
+        if init is not None:
+            model.warm_start_from(init.model)
+        model = model.to(dev)
+        opt = torch.optim.Adam(model.parameters(), lr=config.lr)
+        # plan the step count from 50 steps, not 10: the first steps (φ collapsed to a point, cold caches) are slow
+        budget = StepBudget(steps=steps, budget_s=budget_s, final_ratio=config.final_lr_ratio,
+                            calibration_steps=50)
+        history: list[dict] = []
+        step, skipped, t0 = 0, 0, time.perf_counter()
+        log_every = 50
+        while not budget.done(step):
+            for g in opt.param_groups:
+                g["lr"] = config.lr * budget.scale(step)
+            opt.zero_grad(set_to_none=True)
+            loss, terms = atlas_loss(model, pools, config, gen)
+            loss.backward()
+            if finite_gradients(model):
+                opt.step()
+            else:
+                skipped += 1
+            if step % log_every == 0:
+                rec = {"step": step, "loss": float(loss.detach()), "seconds": round(time.perf_counter() - t0, 3),
+                       **terms}
+                history.append(rec)
+                logger.info("atlas step %d: %s", step, rec)
+                if progress is not None:
+                    progress(step, rec)
+            step += 1
+        if history and history[-1]["step"] != step - 1 and step > 0:  # the last step's losses too
+            history.append({"step": step - 1, "loss": float(loss.detach()),
+                            "seconds": round(time.perf_counter() - t0, 3), **terms})
+        seconds = time.perf_counter() - t0
+    finally:
+        torch.use_deterministic_algorithms(was_det)
     train = {"steps": step, "seconds": round(seconds, 3), "stop_reason": budget.stop_reason,
-             "skipped_steps": skipped, "seed": seed, "seconds_per_step": round(seconds / max(step, 1), 5)}
+             "skipped_steps": skipped, "seed": seed, "seconds_per_step": round(seconds / max(step, 1), 5),
+             "device": str(dev), "deterministic": bool(det)}
+    if warm_train is not None:
+        train["warm_start"] = warm_train
+        train["total_seconds"] = round(time.perf_counter() - t_start, 3)
+    elif init is not None:
+        train["warm_start"] = {"from": "init"}
     return SurfaceAtlas(model.cpu(), asdict(config), list(shapes), history=history, train=train, command=command)

@@ -1,0 +1,78 @@
+"""The resumable Table 1 runner (benchmarks/atlas_benchmark.py): skips finished cells, renders partial files."""
+import importlib.util
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("atlas_benchmark", ROOT / "benchmarks" / "atlas_benchmark.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _fake_child(calls):
+    def child(spec):
+        calls.append(spec)
+        s = spec["seed"]
+        return {"chamfer": 2.0 + s, "emd": 5.0 + s, "chamfer_squared": 0.1, "emd_squared": 0.3, "normal_chamfer": 0.2,
+                "normal_emd": 0.4, "correspondence_l2": 3.0 + s if spec["keypoints"] else None,
+                "correspondence_l2_surface": 2.9 + s if spec["keypoints"] else None, "lr_swap_fraction": 0.0,
+                "floor": {"chamfer": 1.9, "emd": 4.6, "chamfer_squared": 0.09, "emd_squared": 0.2,
+                          "normal_chamfer": 0.1, "normal_emd": 0.2},
+                "train_seconds": 1.0, "steps": 10}
+    return child
+
+
+def test_plan_puts_the_first_priority_cells_first():
+    b = _bench()
+    cells = b.plan(budget_collection=1800, budget_single=600)
+    first = [(c["kind"], c["target"], c["method"], c["preset"], c["seed"]) for c in cells[:6]]
+    assert first == [("collection", "teddy", "full", "fast-warm", 0), ("collection", "teddy", "atlasnet-1", "fast", 0),
+                     ("collection", "teddy", "full", "fast", 0), ("collection", "ant", "full", "fast-warm", 0),
+                     ("collection", "ant", "atlasnet-1", "fast", 0), ("collection", "ant", "full", "fast", 0)]
+    assert len({b.cell_key(c) for c in cells}) == len(cells)
+    seeds = [c["seed"] for c in cells if c["kind"] == "collection" and c["method"] == "full"
+             and c["preset"] == "fast-warm"]
+    assert seeds == [0, 0, 1, 1, 2, 2, 3, 3]
+
+
+def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monkeypatch):
+    b = _bench()
+    calls = []
+    monkeypatch.setattr(b, "_child", _fake_child(calls))
+    cells = tmp_path / "cells.jsonl"
+    args = ["--cells", str(cells), "--data", str(tmp_path), "--seeds", "0", "1", "--collections", "teddy",
+            "--only", "full", "--kinds", "collection"]
+    assert b.main(args + ["--limit", "1"]) == 0
+    recs = b.read_cells(cells)
+    assert len(recs) == 1 and len(calls) == 1
+    r = recs[0]
+    assert r["key"] == "collection/teddy/full/fast-warm/1800s/seed0"
+    for k in ("commit", "code_hash", "machine", "load_before", "load_after", "wall_seconds", "train_seconds"):
+        assert k in r
+    assert {"cpu", "cores", "torch", "threads"} <= set(r["machine"])
+    # a second invocation skips the finished cell and runs the next one
+    assert b.main(args + ["--limit", "1"]) == 0
+    recs = b.read_cells(cells)
+    assert [x["key"] for x in recs] == ["collection/teddy/full/fast-warm/1800s/seed0",
+                                        "collection/teddy/full/fast/1800s/seed0"]
+    assert calls[1]["preset"] == "fast" and calls[1]["seed"] == 0
+    # a partial (and torn) file renders: mean ± std over the seeds present and their count
+    with open(cells, "a") as f:
+        f.write(json.dumps({**recs[0], "key": recs[0]["key"].replace("seed0", "seed1"), "seed": 1,
+                            "chamfer": 3.0}) + "\n")
+        f.write('{"key": "torn')
+    md = b.render(b.read_cells(cells), current_hash=recs[0]["code_hash"])
+    row = next(line for line in md.splitlines() if "`full` | fast-warm" in line)
+    cols = [c.strip() for c in row.strip("|").split("|")]
+    assert cols[2] == "2" and cols[5] == "2.50 ± 0.50 [2.3]"  # two seeds of Ch.; the paper's figure beside it
+    assert "floor (two samples of the input)" in md and "SHORT" not in md
+    assert "missed by" in md or "met" in md
+    # a code change makes cells stale: they run again
+    monkeypatch.setattr(b, "code_hash", lambda package=None: "changed")
+    n = len(calls)
+    assert b.main(args + ["--limit", "1"]) == 0
+    assert len(calls) == n + 1 and calls[-1]["preset"] == "fast-warm"
