@@ -13,9 +13,10 @@ keypoints) or ``single`` (one shape). Cells run one at a time, each in its own p
 Every finished cell is appended to ``benchmarks/results/atlas_cells.jsonl`` with the git
 commit, a SHA-256 of the atlas package's sources (``code_hash``), the machine (CPU model,
 cores, torch version and threads), the load average before and after, the training and
-wall seconds and all metrics. A cell already in the file with the current ``code_hash`` is
-skipped; when the atlas sources changed, it is run again (the old record stays, marked
-stale in the table). ``--render`` (and every run) writes ``atlas_cells.md`` from whatever
+wall seconds and all metrics. A cell already in the file with the current code hash (of
+the modules that determine its numbers, :data:`MEASURED`; for a record made at a clean
+commit, recomputed from that commit's sources) is skipped; when those sources changed, it
+is run again (the old record stays, marked stale in the table). ``--render`` (and every run) writes ``atlas_cells.md`` from whatever
 cells exist: mean ± std over the seeds present, with their count, per table of one kind and
 budget, the sampling floor as its own row, Eq. 6 / Eq. 13 and the released-code variants
 side by side, and the paper's SHREC figures only beside collection rows.
@@ -95,12 +96,45 @@ def plan(*, budget_collection: float, budget_single: float, seeds: Iterable[int]
     return cells
 
 
-def code_hash(package: Path = PACKAGE) -> str:
-    """SHA-256 over the atlas package's .py sources (path and content, sorted by path)."""
+#: the modules whose code determines a cell's numbers (report.py and mesh.py draw pictures only)
+MEASURED = ("__init__.py", "domain.py", "evaluate.py", "inputs.py", "losses.py", "model.py", "result.py",
+            "train.py", "distributed.py")
+_HASH_AT: dict = {}
+
+
+def code_hash(package: Path = PACKAGE, *, commit: Optional[str] = None) -> str:
+    """SHA-256 (16 hex digits) over the measured atlas modules (:data:`MEASURED`, name and content).
+
+    With ``commit``, the sources as committed there (``git show``), so a record made at a clean
+    commit can be checked against the current code whatever hash definition it was written with.
+    """
+    if commit is not None:
+        if commit not in _HASH_AT:
+            h = hashlib.sha256()
+            rel = package.relative_to(ROOT)
+            for name in MEASURED:
+                p = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:{rel / name}"], capture_output=True)
+                if p.returncode == 0:
+                    h.update(name.encode() + b"\0" + p.stdout + b"\0")
+            _HASH_AT[commit] = h.hexdigest()[:16]
+        return _HASH_AT[commit]
     h = hashlib.sha256()
-    for f in sorted(package.rglob("*.py")):
-        h.update(str(f.relative_to(package)).encode() + b"\0" + f.read_bytes() + b"\0")
+    for name in MEASURED:
+        f = package / name
+        if f.is_file():
+            h.update(name.encode() + b"\0" + f.read_bytes() + b"\0")
     return h.hexdigest()[:16]
+
+
+def record_hash(rec: dict) -> Optional[str]:
+    """The code hash a record measured: from its commit when that was clean, else the stored one."""
+    c = rec.get("commit")
+    if c and not c.endswith("+dirty") and len(c) == 40:
+        try:
+            return code_hash(commit=c)
+        except (OSError, ValueError):
+            pass
+    return rec.get("code_hash")
 
 
 def machine() -> dict:
@@ -124,7 +158,8 @@ def machine() -> dict:
 def git_commit() -> Optional[str]:
     try:
         out = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True)
-        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "src/neuralatlas/atlas"],
+        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--", *(
+                                   f"src/neuralatlas/atlas/{m}" for m in MEASURED)],
                                capture_output=True, text=True).stdout.strip()
         return out.stdout.strip() + ("+dirty" if dirty else "") if out.returncode == 0 else None
     except OSError:
@@ -147,7 +182,7 @@ def read_cells(path: Path) -> list[dict]:
 
 
 def done_keys(records: list[dict], current_hash: str) -> set[str]:
-    return {r["key"] for r in records if r.get("code_hash") == current_hash and "error" not in r}
+    return {r["key"] for r in records if record_hash(r) == current_hash and "error" not in r}
 
 
 # ---- one cell (child process) ------------------------------------------------------------------
@@ -235,8 +270,8 @@ def _latest(records: list[dict], current_hash: Optional[str]) -> list[dict]:
             continue
         k = r["key"]
         cur = by.get(k)
-        fresh = r.get("code_hash") == current_hash
-        if cur is None or fresh or cur.get("code_hash") != current_hash:
+        fresh = record_hash(r) == current_hash
+        if cur is None or fresh or record_hash(cur) != current_hash:
             by[k] = r
     return list(by.values())
 
@@ -295,7 +330,7 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
                     cell("chamfer"), cell("emd"), cell("normal_chamfer"), cell("normal_emd")]
             if kind == "collection":
                 vals += [cell("correspondence_l2"), cell("correspondence_l2_surface"), cell("lr_swap_fraction")]
-            stale = sum(r.get("code_hash") != current_hash for r in rs) if current_hash else 0
+            stale = sum(record_hash(r) != current_hash for r in rs) if current_hash else 0
             vals += [_fmt(_stats([r.get("steps") for r in rs]), 0), _fmt(_stats([r.get("train_seconds") for r in rs]), 0),
                      str(stale)]
             lines.append("| " + " | ".join(vals) + " |")

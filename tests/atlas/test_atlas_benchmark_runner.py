@@ -26,6 +26,12 @@ def _fake_child(calls):
     return child
 
 
+def test_code_hash_of_a_clean_commit_is_the_hash_of_its_files():
+    b = _bench()
+    assert b.code_hash(commit="HEAD") == b.code_hash() or b.git_commit().endswith("+dirty")
+    assert b.record_hash({"commit": "x" * 39 + "+dirty", "code_hash": "abc"}) == "abc"
+
+
 def test_plan_puts_the_first_priority_cells_first():
     b = _bench()
     cells = b.plan(budget_collection=1800, budget_single=600)
@@ -65,14 +71,16 @@ def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monk
         f.write(json.dumps({**recs[0], "key": recs[0]["key"].replace("seed0", "seed1"), "seed": 1,
                             "chamfer": 3.0}) + "\n")
         f.write('{"key": "torn')
-    md = b.render(b.read_cells(cells), current_hash=recs[0]["code_hash"])
+    md = b.render(b.read_cells(cells), current_hash=b.code_hash())
     row = next(line for line in md.splitlines() if "`full` | fast-warm" in line)
     cols = [c.strip() for c in row.strip("|").split("|")]
     assert cols[2] == "2" and cols[5] == "2.50 ± 0.50 [2.3]"  # two seeds of Ch.; the paper's figure beside it
     assert "floor (two samples of the input)" in md and "SHORT" not in md
     assert "missed by" in md or "met" in md
     # a code change makes cells stale: they run again
-    monkeypatch.setattr(b, "code_hash", lambda package=None: "changed")
+    real = b.code_hash
+    monkeypatch.setattr(b, "code_hash", lambda package=b.PACKAGE, commit=None: real(commit=commit) if commit
+                        else "changed")
     n = len(calls)
     assert b.main(args + ["--limit", "1"]) == 0
     assert len(calls) == n + 1 and calls[-1]["preset"] == "fast-warm"

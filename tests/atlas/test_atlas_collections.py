@@ -124,3 +124,33 @@ def test_each_table_1_method_trains_the_parts_its_switches_name(method):
     elif sw["domain"] == "points":
         x, _ = model.domain.sample(200, generator=torch.Generator().manual_seed(2))
         assert (x[:, None, :] == model.domain.means.detach()[None]).all(-1).any(1).all()
+
+
+def _sheet(nx=25, ny=13):
+    u, v = np.meshgrid(np.linspace(-1, 1, nx), np.linspace(-0.5, 0.5, ny))
+    P = np.c_[u.ravel(), v.ravel(), 0.3 * u.ravel() ** 2 + 0.2 * v.ravel()]
+    i, j = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1))
+    a = (j * nx + i).ravel()
+    return P, np.r_[np.c_[a, a + 1, a + nx + 1], np.c_[a, a + nx + 1, a + nx]]
+
+
+def test_a_short_collection_run_sends_keypoints_of_a_rigidly_moved_copy_to_their_partners():
+    """Two copies of one curved sheet, the second rotated by 5° and translated: vertex k ↔ vertex k.
+
+    Measured (200 steps): mean error 0.068 (normalised units, the sheet's diameter is 2) with the
+    warm start, 0.061 from a cold start, against 0.053 for the identity of normalised coordinates:
+    the maps follow nearest points, not the rotation (docs/atlas.md)."""
+    V, F = _sheet()
+    t = np.radians(5.0)
+    R = np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1]])
+    a = shape_from_arrays(V=V, F=F, name="a")
+    b = shape_from_arrays(V=V @ R.T + [3, -1, 2], F=F, name="b")
+    cfg = atlas_config("fast-warm", "full", steps=200, points=200, components=200, hidden=32, layers=3,
+                       latent_dim=8, pool=4000, lr=1e-2, warm_start_share=0.5)
+    atlas = fit_atlas([a, b], cfg, seed=0)
+    ids = np.random.default_rng(0).choice(len(V), 30, replace=False)
+    err = np.linalg.norm(atlas.correspond(0, 1, a.V[ids]) - b.V[ids], axis=1).mean()
+    back = np.linalg.norm(atlas.correspond(1, 0, b.V[ids]) - a.V[ids], axis=1).mean()
+    assert err < 0.1 and back < 0.1
+    for i, s in enumerate((a, b)):  # each shape's own chart and parametrisation are near-inverse
+        assert np.linalg.norm(atlas.correspond(i, i, s.V[ids]) - s.V[ids], axis=1).mean() < 0.06

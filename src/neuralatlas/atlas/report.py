@@ -26,12 +26,19 @@ def add_surface_atlas_sections(rep, atlas, *, evaluation: Optional[dict] = None,
                                        "chamfer loss": cfg.get("chamfer")}})
     if evaluation:
         keys = ("chamfer", "emd", "normal_chamfer", "normal_emd", "correspondence_l2")
-        rep.add_table("metrics (×10⁻²)", {"ours": {k: evaluation.get(k) for k in keys},
-                                         "floor (two samples of the input)": {k: evaluation["floor"].get(k)
-                                                                              for k in keys[:4]},
-                                         "paper (SHREC, full method)": dict(PAPER_SHREC)},
+        cols = {"ours": {k: evaluation.get(k) for k in keys},
+                "floor (two samples of the input)": {k: evaluation["floor"].get(k) for k in keys[:4]}}
+        if atlas.n_shapes > 1:  # the paper's SHREC figures are collection figures: never beside one shape
+            cols["paper (SHREC collections, full method)"] = dict(PAPER_SHREC)
+        for k in ("chamfer_squared", "emd_squared"):
+            cols["ours"][k] = evaluation.get(k)
+            cols["floor (two samples of the input)"][k] = evaluation["floor"].get(k)
+        rep.add_table("metrics (×10⁻²)", cols,
                       note="Chamfer: mean of both directions of nearest-neighbour distances; EMD: mean matched "
-                           "distance; normals scaled by α = 0.01.")
+                           "distance (the released code's variants, the ones the paper's table matches); "
+                           "chamfer_squared / emd_squared: Eq. 6 / Eq. 13; normals scaled by α = 0.01."
+                           + ("" if atlas.n_shapes > 1 else " The paper's figures are for collections and "
+                              "are not shown for one shape."))
         rep.add_table("per shape (×10⁻²)", [{k: r.get(k) for k in ("shape", "chamfer", "emd", "normal_chamfer",
                                                                    "normal_emd", "chamfer_squared")}
                                            for r in evaluation["per_shape"]])
