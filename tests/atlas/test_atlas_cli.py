@@ -72,4 +72,6 @@ def test_report_sections(tmp_path):
     add_surface_atlas_sections(rep, a, evaluation=evaluate_atlas(a, points=200), mesh=False, resolution=24)
     assert {"metrics (×10⁻²)", "learned density and domain", "textured shapes"} <= set(rep.headings)
     html = rep.write(tmp_path).read_text()
-    assert "data:image/png;base64" in html and "2.3" in html  # the paper's Chamfer next to ours
+    assert "data:image/png;base64" in html and "chamfer_squared" in html
+    # one shape: the paper's (collection) figures are not set beside it
+    assert "paper (SHREC" not in html and "not shown for one shape" in html

@@ -62,7 +62,11 @@ def test_two_steps_of_the_paper_preset_on_a_genus_one_shape():
 
 
 def test_unknown_presets_methods_and_options_raise():
-    assert set(PRESETS) == {"fast", "paper"}
+    assert set(PRESETS) == {"fast", "paper", "fast-warm"}
+    assert not atlas_config("fast").warm_start and not atlas_config("paper").warm_start
+    assert atlas_config("fast-warm").warm_start  # ours: the only preset that is not the paper's formulation
+    with pytest.raises(NeuralAtlasError, match="warm_start_share"):
+        atlas_config("fast-warm", warm_start_share=1.0)
     with pytest.raises(NeuralAtlasError, match="unknown preset"):
         atlas_config("fats")
     with pytest.raises(NeuralAtlasError, match="unknown atlas method"):
