@@ -77,6 +77,11 @@ def test_device_keyword():
     b = fit_atlas(sh, cfg, seed=0, device="cpu")
     assert all(torch.equal(x, y) for x, y in zip(a.model.state_dict().values(), b.model.state_dict().values()))
     assert b.train["device"] == "cpu"
+    from neuralatlas.atlas import evaluate_atlas
+
+    ea = evaluate_atlas(a, points=200, emd=False)
+    eb = evaluate_atlas(b.to("cpu"), points=200, emd=False, device="cpu")
+    assert ea["chamfer"] == eb["chamfer"] and b.device.type == "cpu"
     if not torch.cuda.is_available():
         with pytest.raises(NeuralAtlasError, match="no CUDA"):
             fit_atlas(sh, cfg, device="cuda")
