@@ -151,7 +151,12 @@ _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short":
 
 
 def _read_ply_points(path: Path):
-    """(points, normals or None) of a PLY without faces; None if the PLY has faces (a mesh)."""
+    """(points, normals or None) of a PLY without faces; None if the PLY is a mesh (faces or triangle
+    strips: :func:`neuralatlas.geometry.io.read_mesh` reads it, or says why not).
+
+    Raises MeshError for a malformed header (a count that is not a number, an unknown
+    property type) or a body shorter than the header promises.
+    """
     with open(path, "rb") as f:
         if f.readline().strip() != b"ply":
             raise MeshError(f"{path}: not a PLY file")
@@ -163,22 +168,21 @@ def _read_ply_points(path: Path):
             t = line.decode("ascii", "replace").split()
             if not t:
                 continue
-            if t[0] == "format" and len(t) >= 2:
+            if t[0] == "format" and len(t) > 1:
                 fmt = t[1]
             elif t[0] == "element":
-                if len(t) != 3 or not t[2].isdigit():
-                    raise MeshError(f"{path}: bad PLY header line {' '.join(t)[:60]!r} (expected 'element NAME COUNT')")
+                if len(t) < 3 or not t[2].isdigit():
+                    raise MeshError(f"{path}: bad PLY header line {' '.join(t)[:60]!r}: "
+                                    "the element count is not a non-negative integer")
                 cur = [t[1], int(t[2]), []]
                 elements.append(cur)
             elif t[0] == "property" and cur is not None:
-                if len(t) < (5 if t[1:2] == ["list"] else 3):
-                    raise MeshError(f"{path}: bad PLY header line {' '.join(t)[:60]!r}")
-                if t[1] == "list":
+                if len(t) >= 5 and t[1] == "list":
                     cur[2].append((t[4], None))
-                elif t[1] not in _PLY_TYPES:
-                    raise MeshError(f"{path}: unknown PLY property type {t[1][:20]!r}")
-                else:
+                elif len(t) >= 3 and t[1] in _PLY_TYPES:
                     cur[2].append((t[2], t[1]))
+                else:
+                    raise MeshError(f"{path}: unknown PLY property type in header line {' '.join(t)[:60]!r}")
             elif t[0] == "end_header":
                 break
         if any(e[0] in ("tristrips", "strip", "strips") for e in elements):

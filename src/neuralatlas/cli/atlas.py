@@ -14,7 +14,7 @@ __all__ = ["register", "cmd_atlas", "cmd_atlas_eval", "write_atlas_outputs", "AT
 
 #: the names of neuralatlas.atlas.train.PRESETS and METHODS (spelled out so that building the parser does not
 #: import torch; tests/cli/test_cli.py checks they agree)
-ATLAS_PRESETS = ("fast", "paper")
+ATLAS_PRESETS = ("fast", "paper", "fast-warm")
 ATLAS_METHODS = ("full", "phi-psi-n-r-p", "phi-n-r-p", "phi-n-r", "phi-n", "phi", "atlasnet-1", "atlasnet-10",
                  "atlasnet2-1", "atlasnet2-10")
 
@@ -141,17 +141,23 @@ def cmd_atlas_eval(args: argparse.Namespace) -> int:
     from ..atlas.result import SurfaceAtlas
 
     atlas = SurfaceAtlas.load(args.atlas)
-    doc = evaluate_atlas(atlas, points=args.samples, keypoints=args.keypoints, seed=args.seed)
+    doc = evaluate_atlas(atlas, points=args.samples, keypoints=args.keypoints, seed=args.seed,
+                         device=args.device if args.device != "cpu" else None)
     if args.json:
         print_json(doc)
         return 0
-    print(f"{args.atlas}: {atlas.n_shapes} shape(s), units ×1e-2 (paper SHREC, full method, in brackets)")
-    for k in ("chamfer", "emd", "normal_chamfer", "normal_emd", "correspondence_l2"):
+    collection = atlas.n_shapes > 1  # the paper's SHREC figures are for collections only
+    print(f"{args.atlas}: {atlas.n_shapes} shape(s), units ×1e-2"
+          + (" (paper SHREC, full method, in brackets)" if collection else ""))
+    for k in ("chamfer", "emd", "normal_chamfer", "normal_emd", "correspondence_l2", "correspondence_l2_surface"):
         v = doc.get(k)
-        print(f"  {k:18s} {'-' if v is None else f'{v:.3f}':>8s}   [{doc['paper_shrec'][k]}]")
-    print(f"  {'chamfer_squared':18s} {doc['chamfer_squared']:8.3f}   (Eq. 6)")
+        paper = doc["paper_shrec"].get(k) if collection else None
+        print(f"  {k:26s} {'-' if v is None else f'{v:.3f}':>8s}" + (f"   [{paper}]" if paper is not None else ""))
+    if doc.get("lr_swap_fraction") is not None:
+        print(f"  {'lr_swap_fraction':26s} {doc['lr_swap_fraction']:8.3f}   (keypoints sent to the wrong side)")
+    print(f"  {'chamfer_squared':26s} {doc['chamfer_squared']:8.3f}   (Eq. 6)")
     for r in doc["per_shape"]:
-        print(f"  {r['shape']:18s} chamfer {r['chamfer']:.3f}  emd {r.get('emd', float('nan')):.3f}  "
+        print(f"  {r['shape']:26s} chamfer {r['chamfer']:.3f}  emd {r.get('emd', float('nan')):.3f}  "
               f"floor chamfer {r['floor']['chamfer']:.3f}")
     return 0
 
@@ -201,5 +207,6 @@ def register(sub, common) -> None:
                     help="points per shape (default 2000, the paper's)")
     deprecated_alias(se, "--points", "--samples", "samples", type=count(1, 10_000_000))
     add_seed_option(se)
+    add_device_option(se)
     se.add_argument("--json", action="store_true")
-    se.set_defaults(func=cmd_atlas_eval, checks=[InputFile("atlas", "ATLAS"), InputFile("keypoints")])
+    se.set_defaults(func=cmd_atlas_eval, checks=[InputFile("atlas", "ATLAS"), InputFile("keypoints"), _atlas_rules])
