@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from .common import OutputDir, add_device_option, add_seed_option, progress_enabled, report, resolve_device
+from .common import OutputDir, OutputTransaction, add_device_option, add_seed_option, progress_enabled, report, resolve_device
 
 __all__ = ["register", "cmd_demo"]
 
@@ -13,7 +14,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from ..demo import demo_preset, demo_text, run_demo
 
     cfg = demo_preset("quick" if args.quick else "full", seed=args.seed)
-    res = run_demo(args.output, cfg, progress=progress_enabled(args), command=args.command_line, device=args.device)
+    # every file is written into a staging folder inside DIR and moved into DIR only when the whole
+    # run (report included) succeeded: a failure or Ctrl-C leaves a previous demo's files as they were
+    with OutputTransaction() as tx:
+        stage = tx.folder(args.output)
+        res = run_demo(stage, cfg, progress=progress_enabled(args), command=args.command_line, device=args.device)
+        res.output, res.report = Path(args.output), Path(tx.final(res.report))
     report(args, res.to_dict(), demo_text)
     return 0
 
