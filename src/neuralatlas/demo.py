@@ -220,7 +220,7 @@ def _time_bar(enabled: bool, budget_s: float, desc: str):
                bar_format="{desc}: {n:.0f}/{total:.0f} s |{bar}| {postfix}")
     t0 = time.perf_counter()
 
-    def cb(step, H=None):
+    def cb(step, H=None, **_):  # maps may pass loss=…
         done = min(time.perf_counter() - t0, bar.total)
         bar.set_postfix_str(f"step {step}", refresh=False)
         bar.update(done - bar.n)

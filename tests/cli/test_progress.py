@@ -49,3 +49,26 @@ def test_disabled_bar_writes_nothing(monkeypatch):
         bar.step(3, 1.0)
         bar.message("x")
     assert err.getvalue() == ""
+
+
+def test_step_takes_a_model_and_a_keyword_loss(monkeypatch):
+    """The form maps' trainers can use without breaking (step, H) callbacks: callback(step, H, loss=loss)."""
+    import torch
+
+    from neuralatlas.demo import _time_bar
+
+    tty = FakeTTY()
+    monkeypatch.setattr(sys, "stderr", tty)
+    H = torch.nn.Linear(1, 1, bias=False)  # one parameter: must still not be read as a loss
+    with Progress("map", enabled=True, steps=10) as bar:
+        bar.step(3, H)
+        bar.bar.refresh()
+        assert "step 3" in tty.getvalue() and "loss" not in tty.getvalue()
+        bar.step(4, H, loss=torch.tensor(0.125))
+        bar.bar.refresh()
+        assert "step 4, loss 1.250e-01" in tty.getvalue()
+        bar.step(5, H, loss=torch.ones(3))  # not a scalar: no loss shown, no error
+        assert bar.bar.postfix == "step 5"
+    cb, close = _time_bar(True, 5.0, "demo map")
+    cb(1, H, loss=0.5)  # the demo's own bar accepts the keyword as well
+    close()

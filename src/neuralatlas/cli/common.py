@@ -166,6 +166,20 @@ def call_with_device(fn, device: str, *args, **kw):
 # ----------------------------------------------------------------------------
 # progress
 # ----------------------------------------------------------------------------
+def _loss_value(loss) -> Optional[float]:
+    """A loss to show, or None (a model, a non-scalar tensor, anything not a number)."""
+    if isinstance(loss, dict):
+        loss = loss.get("loss", loss.get("total"))
+    if loss is None or isinstance(loss, bool):
+        return None
+    if hasattr(loss, "numel") and (not hasattr(loss, "item") or loss.numel() != 1):
+        return None
+    try:
+        return float(loss.item() if hasattr(loss, "item") else loss)
+    except (TypeError, ValueError, RuntimeError):
+        return None
+
+
 def progress_enabled(args) -> bool:
     """Bars only on a terminal, and not with ``--json`` or ``--quiet``."""
     if getattr(args, "json", False) or getattr(args, "quiet", False):
@@ -197,22 +211,26 @@ class Progress:
                 self.bar = tqdm(total=total, desc=desc, unit="s", leave=False, mininterval=0.5, file=sys.stderr,
                                 bar_format="{desc}: {n:.0f}/{total_fmt} s |{bar}| {postfix}")
 
-    def step(self, step: int, loss=None, *_):
+    def step(self, step: int, *args, loss=None, **_):
+        """A trainer's callback: ``step(step, loss)``, ``step(step, model)`` or ``step(step, model, loss=loss)``.
+
+        ``loss``: a number, a 0-d tensor or a dict with ``"loss"``/``"total"``; a model in the second
+        place is ignored.
+        """
         if self.bar is None:
             return
-        if isinstance(loss, dict):
-            loss = loss.get("loss", loss.get("total"))
-        try:
-            loss = float(loss) if loss is not None else None
-        except (TypeError, ValueError):
-            loss = None
-        post = f"step {step}" + (f", loss {loss:.3e}" if loss is not None else "")
+        if loss is None and args:
+            loss = args[0]
+        now = time.perf_counter()
+        post = f"step {step}"
+        loss = _loss_value(loss)
+        if loss is not None:
+            post += f", loss {loss:.3e}"
+        self.bar.set_postfix_str(post, refresh=False)
         if self.steps is not None:
-            self.bar.set_postfix_str(post, refresh=False)
             self.bar.update(step - self.bar.n)
         else:
-            done = min(time.perf_counter() - self.t0, self.bar.total or float("inf"))
-            self.bar.set_postfix_str(post, refresh=False)
+            done = min(now - self.t0, self.bar.total or float("inf"))
             self.bar.update(done - self.bar.n)
 
     __call__ = step
