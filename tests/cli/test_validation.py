@@ -250,3 +250,28 @@ def test_atlas_bad_texture_fails_before_training_and_keeps_the_old_atlas(files, 
     lines = _err(capsys)
     assert rc == 2 and len(lines) == 1 and "bad.png" in lines[0], lines
     assert old.read_bytes() == b"old atlas" and not (files["tmp"] / "a_meshes").exists()
+
+
+def test_an_objs_texture_and_material_are_inputs(tmp_path, capsys):
+    """`prepare spot.obj --export spot_texture.obj` used to overwrite spot_texture.png (the texture read with
+    spot.obj) and exit 0; an OBJ's mtllib, its map_Kd image and the STEM_texture.png beside it are inputs."""
+    V, F = grid_disk(6)
+    body = "".join(f"v {x:.9g} {y:.9g} {z:.9g}\nvt {x:.9g} {y:.9g}\n" for x, y, z in V)
+    body += "".join(f"f {a + 1}/{a + 1} {b + 1}/{b + 1} {c + 1}/{c + 1}\n" for a, b, c in F)
+    (tmp_path / "spot.obj").write_text(body)
+    (tmp_path / "spot_texture.png").write_bytes(b"the input's texture")
+    (tmp_path / "lib.obj").write_text("mtllib mats.mtl\n" + body)
+    (tmp_path / "mats.mtl").write_text("newmtl m\nmap_Kd skin.png\n")
+    (tmp_path / "skin.png").write_bytes(b"the material's image")
+    t = tmp_path
+    check_rejected(capsys, ["prepare", t / "spot.obj", "-o", t / "q.npz", "--export", t / "spot_texture.obj"],
+                   "spot_texture.png", "overwrite the input")
+    check_rejected(capsys, ["prepare", t / "spot.obj", "-o", t / "spot_texture.npz"], "spot_texture.png", "input")
+    check_rejected(capsys, ["prepare", t / "lib.obj", "-o", t / "q.npz", "--export", t / "skin.obj"], "skin.png")
+    check_rejected(capsys, ["prepare", t / "lib.obj", "-o", t / "q.npz", "--export", t / "mats.obj"], "mats.mtl")
+    assert (t / "spot_texture.png").read_bytes() == b"the input's texture"
+    assert (t / "skin.png").read_bytes() == b"the material's image" and (t / "mats.mtl").read_text().startswith("new")
+    # an OBJ without UVs does not claim a PNG beside it (an old preview may be overwritten)
+    _obj(t / "plain.obj", V, F)
+    (t / "plain.png").write_bytes(b"old preview")
+    assert main(["prepare", str(t / "plain.obj"), "-o", str(t / "plain.npz")], dry_run=True) == 0

@@ -134,6 +134,33 @@ class _Context:
         self.outputs: dict[str, str] = {}
 
 
+def _obj_companions(p: Path) -> list[Path]:
+    """The files read with an OBJ: its ``mtllib`` files, their ``map_Kd`` images, and, for an OBJ with UVs,
+    the ``STEM_texture.png`` / ``STEM.png`` that :func:`neuralatlas.geometry.io.read_mesh` picks up."""
+    if p.suffix.lower() != ".obj" or not p.is_file():
+        return []
+    try:
+        text = p.read_bytes()
+    except OSError:
+        return []
+    out: list[Path] = []
+    for line in text.splitlines():
+        if line.startswith(b"mtllib"):
+            for name in line.split()[1:]:
+                mtl = p.parent / name.decode(errors="replace")
+                out.append(mtl)
+                try:
+                    for ml in mtl.read_bytes().splitlines():
+                        ml = ml.strip()
+                        if ml.lower().startswith(b"map_") and len(ml.split()) > 1:
+                            out.append(mtl.parent / ml.split()[-1].decode(errors="replace"))
+                except OSError:
+                    pass
+    if text.startswith(b"vt ") or b"\nvt " in text:
+        out += [c for c in (p.with_name(p.stem + "_texture.png"), p.with_suffix(".png")) if c.exists()][:1]
+    return [q for q in out if q.exists()]
+
+
 class InputFile:
     """Every value of ``dest`` names an existing, readable file (optional options may be absent)."""
 
@@ -159,6 +186,8 @@ class InputFile:
             if not os.access(p, os.R_OK):
                 raise CheckError(f"{v}: not readable ({_label(self.dest, self.label)})")
             ctx.inputs[_real(p)] = name
+            for q in _obj_companions(p):  # an OBJ's material and texture are read with it
+                ctx.inputs.setdefault(_real(q), f"{name}'s {q.name}")
             if p.is_dir():  # the files a folder input holds are inputs too
                 for q in p.iterdir():
                     ctx.inputs.setdefault(_real(q), name)
