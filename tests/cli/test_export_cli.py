@@ -77,3 +77,12 @@ def test_transfer_texture_needs_texture_out(prepared, capsys, tmp_path):
     assert main(["transfer", str(prep), "--texture", str(png)], dry_run=True) == 2
     err = [e for e in capsys.readouterr().err.splitlines() if e.strip()]
     assert len(err) == 1 and "--texture-out" in err[0]
+
+
+def test_transfer_texture_out_with_a_mesh_suffix_is_refused(prepared, capsys, tmp_path):
+    """`--texture-out t.obj` made a folder called t.obj holding transfer.obj; now one line, exit 2, nothing made."""
+    _, _, _, prep = prepared
+    for name in ("t.obj", "t.glb", "t.PLY"):
+        assert main(["transfer", str(prep), "--texture-out", str(tmp_path / name)], dry_run=True) == 2
+        err = [e for e in capsys.readouterr().err.splitlines() if e.strip()]
+        assert len(err) == 1 and "--texture-out is a folder" in err[0] and not (tmp_path / name).exists()

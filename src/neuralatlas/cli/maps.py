@@ -122,6 +122,10 @@ def _transfer_rules(args) -> None:
                          "collection folder")
     if args.points is None and args.dense is None and args.texture_out is None:
         raise UsageError("give --points FILE, --dense OUT.npz or --texture-out DIR")
+    if args.texture_out is not None and Path(args.texture_out).suffix.lower() in (".obj", ".glb", ".ply", ".png") \
+            and not Path(args.texture_out).is_dir():
+        raise UsageError(f"{args.texture_out}: --texture-out is a folder (it gets transfer.obj/.mtl/.png/.glb); "
+                         "give a folder name")
     if args.texture is not None and args.texture_out is None:
         raise UsageError("--texture IMAGE is baked into --texture-out DIR: give that folder too")
     if args.texture is not None:  # a bad image fails before any work
