@@ -86,3 +86,30 @@ def test_transfer_texture_out_with_a_mesh_suffix_is_refused(prepared, capsys, tm
         assert main(["transfer", str(prep), "--texture-out", str(tmp_path / name)], dry_run=True) == 2
         err = [e for e in capsys.readouterr().err.splitlines() if e.strip()]
         assert len(err) == 1 and "--texture-out is a folder" in err[0] and not (tmp_path / name).exists()
+
+
+def test_a_closed_pipe_is_not_an_internal_error(prepared, capsys, monkeypatch):
+    """`neuralatlas info F --json | head -c 200` printed "internal error: BrokenPipeError"; now silent, exit 141."""
+    import os
+    import sys
+
+    _, _, _, prep = prepared
+    r, w = os.pipe()
+
+    class ClosedPipe:
+        def write(self, s):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def flush(self):
+            pass
+
+        def fileno(self):
+            return w
+
+    monkeypatch.setattr(sys, "stdout", ClosedPipe())
+    try:
+        assert main(["info", str(prep), "--json"]) == 141
+    finally:
+        os.close(r)
+        os.close(w)
+    assert capsys.readouterr().err.strip() == ""

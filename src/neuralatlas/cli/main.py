@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import shlex
 import sys
 from typing import Sequence
@@ -57,6 +58,18 @@ def parse(argv: Sequence[str]) -> argparse.Namespace:
     return args
 
 
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a shell reports for a program killed by a closed pipe
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so the interpreter's final flush does not fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
 def _one_line(exc: BaseException) -> str:
     s = str(exc)
     return s.splitlines()[0] if s.strip() else exc.__class__.__name__
@@ -97,6 +110,9 @@ def main(argv: Sequence[str] | None = None, *, dry_run: bool = False) -> int:
     except KeyboardInterrupt:
         print("neuralatlas: interrupted (previous outputs kept)", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # `neuralatlas info F --json | head`: the reader left; not a bug, nothing to say
+        _silence_stdout()
+        return EXIT_BROKEN_PIPE
     except Exception as exc:  # a bug: still one line unless --debug
         if args.debug:
             raise
