@@ -73,7 +73,7 @@ def cmd_atlas(args: argparse.Namespace) -> int:
     from ..atlas.inputs import read_shape
     from ..atlas.train import atlas_config, fit_atlas
 
-    tex = None if args.no_mesh else read_texture(args.texture)  # a bad image fails before training
+    tex = read_texture(args.texture) if args.texture or not args.no_mesh else None  # bad image: fails before training
     names = [Path(s).stem for s in args.shapes]
     if len(set(names)) != len(names):  # keep the names unique (they name the output meshes)
         names = [f"{k}_{n}" for k, n in enumerate(names)]
@@ -114,7 +114,10 @@ def cmd_atlas(args: argparse.Namespace) -> int:
             doc.update({k: ([str(tx.final(p)) for p in v] if isinstance(v, list) else str(tx.final(v)))
                         for k, v in files.items()})
         if args.export:
-            doc["exported"] = export_into(tx, atlas, args.export, checker=args.checker)
+            # the same meshes as the _meshes folder: its --mesh-resolution, and the --texture image when given
+            doc["exported"] = export_into(tx, atlas, args.export, checker=args.checker,
+                                          resolution=args.mesh_resolution,
+                                          texture=tex if (args.texture and tex is not None) else None)
         if args.report:
             from ..atlas.report import add_surface_atlas_sections
             from ..viz.report import Report
