@@ -8,7 +8,7 @@ from neuralatlas.cli.main import main
 from meshes import grid_disk
 
 
-def test_atlas_export_follows_mesh_resolution_and_texture(tmp_path):
+def test_atlas_export_follows_mesh_resolution_and_texture(tmp_path, capsys):
     V, F = grid_disk(6)
     z = 0.3 * (1 - (V[:, :2] ** 2).sum(1))
     mesh = tmp_path / "cap.obj"
@@ -21,6 +21,8 @@ def test_atlas_export_follows_mesh_resolution_and_texture(tmp_path):
     out = tmp_path / "a.npz"
     assert main(["atlas", str(mesh), "-o", str(out), "--steps", "2", "--samples", "64", "--mesh-resolution", "12",
                  "--texture", str(tmp_path / "tex.png"), "--export", str(tmp_path / "e.obj"), "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "[" not in text and f"  exported  {tmp_path / 'e_cap.obj'}" in text  # no Python list repr
     own = trimesh.load(tmp_path / "a_meshes" / "cap.obj", process=False, force="mesh")
     exp = trimesh.load(tmp_path / "e_cap.obj", process=False, force="mesh")
     # before: --export ignored --mesh-resolution (always 128: ~10x the faces) and dropped --texture

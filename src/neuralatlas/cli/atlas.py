@@ -133,9 +133,11 @@ def cmd_atlas(args: argparse.Namespace) -> int:
     else:
         print(f"atlas of {len(shapes)} shape(s) → {out} ({doc['steps']} steps, {doc['seconds']:.1f} s, "
               f"{cfg.name}/{cfg.method})")
-        for k in ("meshes", "density_png", "shapes_png", "exported", "report"):
-            if k in doc:
-                print(f"  {k}: {doc[k]}")
+        for k, label in (("meshes", "meshes"), ("density_png", "density"), ("shapes_png", "shapes"),
+                         ("exported", "exported"), ("report", "report")):
+            if k in doc:  # the same "  label     path" lines as prepare/fit, not a Python list
+                v = doc[k]
+                print(f"  {label:9s} {', '.join(map(str, v)) if isinstance(v, (list, tuple)) else v}")
     return 0
 
 
