@@ -275,3 +275,17 @@ def test_an_objs_texture_and_material_are_inputs(tmp_path, capsys):
     _obj(t / "plain.obj", V, F)
     (t / "plain.png").write_bytes(b"old preview")
     assert main(["prepare", str(t / "plain.obj"), "-o", str(t / "plain.npz")], dry_run=True) == 0
+
+
+def test_an_obj_with_odd_material_lines_still_validates(tmp_path):
+    """mtllib lines naming a folder, a missing file or a name with a NUL byte are not inputs and crash nothing."""
+    V, F = grid_disk(4)
+    (tmp_path / "sub").mkdir()
+    body = "mtllib sub\nmtllib missing.mtl\nmtllib bad\x00name.mtl\nmtllib\n"
+    body += "".join(f"v {x:.9g} {y:.9g} {z:.9g}\n" for x, y, z in V)
+    body += "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F)
+    (tmp_path / "m.obj").write_text(body)
+    (tmp_path / "odd.mtl").write_text("map_Kd sub\nmap_Kd bad\x00.png\nmap_Kd\n")
+    (tmp_path / "m2.obj").write_text("mtllib odd.mtl\n" + body)
+    for m in ("m.obj", "m2.obj"):
+        assert main(["prepare", str(tmp_path / m), "-o", str(tmp_path / "q.npz")], dry_run=True) == 0

@@ -154,11 +154,18 @@ def _obj_companions(p: Path) -> list[Path]:
                         ml = ml.strip()
                         if ml.lower().startswith(b"map_") and len(ml.split()) > 1:
                             out.append(mtl.parent / ml.split()[-1].decode(errors="replace"))
-                except OSError:
+                except (OSError, ValueError):  # no such file, a folder, a name with a NUL byte
                     pass
     if text.startswith(b"vt ") or b"\nvt " in text:
         out += [c for c in (p.with_name(p.stem + "_texture.png"), p.with_suffix(".png")) if c.exists()][:1]
-    return [q for q in out if q.exists()]
+
+    def exists(q: Path) -> bool:
+        try:
+            return q.is_file()
+        except (OSError, ValueError):
+            return False
+
+    return [q for q in out if exists(q)]
 
 
 class InputFile:
