@@ -333,14 +333,17 @@ def add_export_options(parser: argparse.ArgumentParser) -> None:
 
 
 def export_into(tx: OutputTransaction, result, target, *, texture=None, checker: bool = False,
-                resolution: Optional[int] = None, surface=None) -> list[str]:
-    """``export_result`` into a staging folder of ``tx``: the mesh and its sidecars land beside ``target`` on commit."""
+                resolution: Optional[int] = None, surface=None, meshes=None) -> list[str]:
+    """``export_result`` into a staging folder of ``tx``: the mesh and its sidecars land beside ``target`` on commit.
+
+    ``meshes``: ``export.result_meshes(result, ...)`` when the caller computed them already.
+    """
     from ..export import export_result
 
     target = Path(target)
     stage = tx.folder(target.parent)
     written = export_result(result, stage / target.name, texture=texture, checker=checker, resolution=resolution,
-                            surface=surface)
+                            surface=surface, meshes=meshes)
     return [str(target.parent / Path(p).name) for p in written]
 
 

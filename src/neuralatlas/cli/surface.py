@@ -152,9 +152,15 @@ def cmd_export(args: argparse.Namespace) -> int:
     kind = read_meta(args.result).get("kind") if not Path(args.result).is_dir() else "surface_collection"
     result = load(args.result)
     surface = load(args.surface) if args.surface else None
+    from ..export import result_meshes
+
+    meshes = result_meshes(result, checker=args.checker, resolution=args.resolution, surface=surface)
     with OutputTransaction() as tx:
-        files = export_into(tx, result, out, checker=args.checker, resolution=args.resolution, surface=surface)
-    doc = {"output": str(out), "kind": kind, "files": files}
+        files = export_into(tx, result, out, meshes=meshes)
+    doc = {"output": str(out), "kind": kind, "files": files,
+           "vertices": int(sum(len(m.V) for m in meshes)), "faces": int(sum(len(m.F) for m in meshes))}
+    if len(meshes) > 1:
+        doc["shapes"] = [{"name": m.name, "vertices": int(len(m.V)), "faces": int(len(m.F))} for m in meshes]
     report(args, doc, lambda d: f"exported {d['output']} ({', '.join(d['files'])})")
     return 0
 

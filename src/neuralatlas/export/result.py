@@ -144,19 +144,22 @@ def _slug(name: str) -> str:
 
 
 def export_result(result, path: str | Path, *, texture=None, checker: bool = False, resolution: Optional[int] = None,
-                  surface=None) -> list[Path]:
+                  surface=None, meshes: Optional[list[TexturedMesh]] = None) -> list[Path]:
     """Write a result as ``.obj`` (+ ``.mtl``/``.png`` with a texture), ``.glb`` or ``.ply``; returns every file.
 
     ``texture``: an image (path or (H, W, C) array) to attach (for a pair: read with the target's
     UVs); ``checker``: attach a checkerboard instead; ``resolution``: grid points across the domain
     (maps, collections, atlases, implicit surfaces) or texture side (pairs); ``surface``: the map or
-    prepared surface of a parameterisation. Multi-shape results write ``STEM_<name>.SUFFIX`` each.
+    prepared surface of a parameterisation; ``meshes``: the :func:`result_meshes` of ``result`` when the
+    caller already has them (the other options are then unused). Multi-shape results write
+    ``STEM_<name>.SUFFIX`` each.
     """
     path = Path(path)
     if path.suffix.lower() not in SUFFIXES:
         raise NeuralAtlasError(f"{path}: cannot export to {path.suffix or 'a file without suffix'!r}; "
                                f"use one of {', '.join(SUFFIXES)}")
-    meshes = result_meshes(result, texture=texture, checker=checker, resolution=resolution, surface=surface)
+    if meshes is None:
+        meshes = result_meshes(result, texture=texture, checker=checker, resolution=resolution, surface=surface)
     if not hasattr(result, "n_shapes"):                      # one shape
         return write_textured_mesh(path, meshes[0])
     files, seen = [], set()
