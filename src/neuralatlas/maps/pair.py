@@ -170,6 +170,9 @@ class SurfacePair:
         for k, v in self.H.h.state_dict().items():
             arrays[f"h/{k}"], desc[f"h/{k}"] = v.detach().cpu().numpy(), "weight of h"
         arrays["R"], desc["R"] = np.asarray(self.H.R.cpu().numpy(), dtype=np.float64), "2x2 rotation applied to h's input"
+        if hasattr(self.H, "dQ"):
+            arrays["dQ"] = self.H.dQ.detach().cpu().numpy().astype(np.float64)
+            desc["dQ"] = "#Vc by 2: displacement of H at each vertex of the source's cut mesh (vertex stage)"
         arrays["P"], desc["P"] = self.P, "K by 2: source keypoint pre-images in the domain"
         arrays["Q"], desc["Q"] = self.Q, "K by 2: target keypoint pre-images in the domain"
         return write_npz(path, kind=KIND, version=1, arrays=arrays, descriptions=desc, meta=meta)
@@ -190,7 +193,14 @@ class SurfacePair:
         except (KeyError, TypeError, RuntimeError) as exc:
             raise FormatError(f"{path}: corrupted surface map pair ({exc.__class__.__name__})") from None
         m = {k: v for k, v in meta.items() if k not in ("format", "kind", "version", "arrays", "src", "tgt")}
-        return cls(src, tgt, CompositeMap(h, arrays["R"]), arrays["P"], arrays["Q"], m)
+        H = CompositeMap(h, arrays["R"])
+        if "dQ" in arrays:
+            from .refine import VertexRefinedMap
+
+            if arrays["dQ"].shape != (src.surface.UV.shape[0], 2):
+                raise FormatError(f"{path}: corrupted surface map pair (dQ does not match the source mesh)")
+            H = VertexRefinedMap(H, src.surface, torch.from_numpy(np.array(arrays["dQ"], dtype=np.float32)))
+        return cls(src, tgt, H, arrays["P"], arrays["Q"], m)
 
 
 def inconsistent_keypoints(P: np.ndarray, Q: np.ndarray, *, threshold: float = 0.5) -> list[str]:
@@ -260,6 +270,8 @@ def map_surfaces(src: NeuralSurfaceMap, tgt, kp_src: Optional[Keypoints], kp_tgt
     proxy = evaluate_pair(proxy_H, src, tgt, Pk, Qk_xyz, heldout=ho)
     metrics = {**ours, "seconds": info["seconds"], "iterations": info["iterations"], "proxy": proxy,
                "eval_seconds": round(time.perf_counter() - t0, 3)}
+    metrics["lr_reductions"] = info.get("lr_reductions", 0)
     meta = {"config": asdict(cfg), "seed": seed, "metrics": metrics, "warnings": warnings, "history": info["history"],
+            "events": info.get("events", []),
             "rotation": info["rotation"], "keypoints": {"constraints": int(P.shape[0]), "landmarks": int(Ls.shape[0])}}
     return SurfacePair(src, tgt, H, P, Q, meta)

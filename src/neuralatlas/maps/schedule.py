@@ -16,7 +16,7 @@ from typing import Optional
 
 import torch
 
-__all__ = ["StepBudget", "finite_gradients"]
+__all__ = ["StepBudget", "StepGuard", "finite_gradients"]
 
 
 class StepBudget:
@@ -71,3 +71,72 @@ def finite_gradients(module: torch.nn.Module) -> bool:
     for g in grads:
         g.zero_()
     return False
+
+
+class StepGuard:
+    """Undo a step that made the loss non-finite or explode, and halve the step size.
+
+    Call ``accept(loss, step)`` with the loss at the current parameters before backward: if the
+    loss is finite and at most ``factor`` × the median of the last ``window`` accepted losses,
+    the current parameters and optimiser state are remembered as the last good state and it
+    returns True. Otherwise the last good state is restored, ``lr_scale`` is halved, the event is
+    recorded in ``events`` and it returns False (skip this step; multiply the learning rate by
+    ``lr_scale``). ``after_backward(step)`` zeroes non-finite gradients (counted as an event).
+    Raises :class:`~neuralatlas.errors.NeuralAtlasError` only when the very first loss is
+    non-finite (the input, not the step size, is at fault) or after ``max_reductions`` halvings.
+    """
+
+    def __init__(self, params, opt: torch.optim.Optimizer, *, factor: float = 10.0, window: int = 50,
+                 max_reductions: int = 30):
+        self.params = [p for p in params]
+        self.opt = opt
+        self.factor, self.window, self.max_reductions = float(factor), int(window), int(max_reductions)
+        self.lr_scale = 1.0
+        self.reductions = 0
+        self.events: list[dict] = []
+        self._good: list[float] = []
+        self._state = None
+
+    def _snapshot(self):
+        import copy
+
+        self._state = ([p.detach().clone() for p in self.params], copy.deepcopy(self.opt.state_dict()))
+
+    def _restore(self):
+        with torch.no_grad():
+            for p, v in zip(self.params, self._state[0]):
+                p.copy_(v)
+        self.opt.load_state_dict(self._state[1])
+
+    def accept(self, loss: torch.Tensor, step: int) -> bool:
+        from ..errors import NeuralAtlasError
+
+        value = float(loss.detach())
+        finite = math.isfinite(value)
+        if self._state is None:
+            if not finite:
+                raise NeuralAtlasError(f"the loss is not finite at the start ({value}): check the inputs")
+            self._snapshot()
+            self._good.append(value)
+            return True
+        ref = sorted(self._good[-self.window:])[len(self._good[-self.window:]) // 2]
+        if finite and (len(self._good) < 3 or value <= self.factor * max(ref, 1e-12)):
+            self._snapshot()
+            self._good.append(value)
+            return True
+        self._restore()
+        self.lr_scale *= 0.5
+        self.reductions += 1
+        self.events.append({"step": step, "event": "undone", "loss": value if finite else str(value),
+                            "median": ref, "lr_scale": self.lr_scale})
+        if self.reductions > self.max_reductions:
+            raise NeuralAtlasError(f"optimisation kept diverging: step size halved {self.reductions} times")
+        return False
+
+    def after_backward(self, step: int) -> None:
+        grads = [p.grad for p in self.params if p.grad is not None]
+        if all(torch.isfinite(g).all() for g in grads):
+            return
+        for g in grads:
+            g.zero_()
+        self.events.append({"step": step, "event": "non-finite gradient zeroed"})

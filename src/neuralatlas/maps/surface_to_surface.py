@@ -42,11 +42,11 @@ from ..errors import NeuralAtlasError
 from ..geometry.sampling import AreaSampler
 from .planar import PlanarMapConfig, ResidualPlanarMap
 from .presets import named_preset
-from .schedule import StepBudget, finite_gradients
+from .schedule import StepBudget, StepGuard
 from .parametrize import regular_points
 
 __all__ = ["PairConfig", "PAIR_PRESETS", "pair_preset", "fit_rotation", "optimize_pair", "evaluate_pair",
-           "CompositeMap"]
+           "CompositeMap", "source_vertex_images", "vertex_map_figures"]
 
 logger = logging.getLogger(__name__)
 
@@ -94,19 +94,29 @@ class PairConfig:
     # (held-out error 0.0593 / 0.0561, proxy 0.0566).
     seam_weight: float = 1e4
     seam_samples: int = 256
+    # The vertex stage (:mod:`~neuralatlas.maps.refine`): after the MLP stage, a displacement per
+    # source vertex optimised on the delivered vertex map's own distortion with a fold barrier, for
+    # ``refine_fraction`` of the budget (0: the MLP alone, the previous fast map ``fast-mlp``).
+    refine_fraction: float = 0.5
+    refine_steps: Optional[int] = None
+    refine_lr: float = 0.05
+    refine_fold_weight: float = 10.0
 
     def __post_init__(self):
         if self.energy not in ("iso", "conf"):
             raise NeuralAtlasError(f"unknown energy {self.energy!r}; choose iso or conf")
+        if not 0.0 <= self.refine_fraction < 1.0:
+            raise NeuralAtlasError(f"refine_fraction must lie in [0, 1), got {self.refine_fraction}")
         if self.jacobians not in ("fitted", "mesh"):
             raise NeuralAtlasError(f"unknown jacobians {self.jacobians!r}; choose fitted or mesh")
 
 
 PAIR_PRESETS = {
     "fast": lambda: PairConfig(),
+    "fast-mlp": lambda: PairConfig(name="fast-mlp", refine_fraction=0.0),
     "paper": lambda: PairConfig(name="paper", boundary_weight=1e6, keypoint_weight=1e3, fold_weight=1e2, lr=1e-4,
                                 lr_final_ratio=0.0, batch_size=4096, network=asdict(PlanarMapConfig()),
-                                jacobians="fitted", seam_weight=0.0),
+                                jacobians="fitted", seam_weight=0.0, refine_fraction=0.0),
 }
 
 
@@ -235,14 +245,17 @@ def optimize_pair(src, tgt, P: np.ndarray, Q: np.ndarray, config: Optional[PairC
     Pt = torch.as_tensor(P, dtype=torch.float32)
     Qt = torch.as_tensor(Q, dtype=torch.float32)
     t0 = time.perf_counter()
-    budget = StepBudget(steps=cfg.steps, budget_s=cfg.budget_s, final_ratio=cfg.lr_final_ratio)
+    refine = cfg.refine_fraction > 0 and getattr(tgt, "surface", None) is not None
+    mlp_budget = cfg.budget_s * (1.0 - cfg.refine_fraction) if refine else cfg.budget_s
+    budget = StepBudget(steps=cfg.steps, budget_s=mlp_budget, final_ratio=cfg.lr_final_ratio)
+    guard = StepGuard(list(H.h.parameters()), opt)
     sample = AreaSampler(src.surface.V, src.surface.F, src.surface.UV)
     seam = (cfg.seam_weight > 0 and src.surface.seam_twins.shape[0] > 0
             and getattr(tgt, "surface", None) is not None)
-    step, history, skipped = 0, [], 0
+    step, history = 0, []
     while not budget.done(step):
         for g in opt.param_groups:
-            g["lr"] = cfg.lr * budget.scale(step)
+            g["lr"] = cfg.lr * budget.scale(step) * guard.lr_scale
         uv, faces = sample(cfg.batch_size, rng)
         p = torch.as_tensor(uv, dtype=torch.float32)
         D, G, out, _, _, _ = _terms(H, src, tgt, p, cfg, faces)
@@ -254,13 +267,12 @@ def optimize_pair(src, tgt, P: np.ndarray, Q: np.ndarray, config: Optional[PairC
             ua, ub = (torch.as_tensor(x, dtype=torch.float32) for x in _seam_points(src.surface, cfg.seam_samples, rng))
             Sg = (_seam_gap(H, tgt, ua, ub) ** 2).mean()
             loss = loss + cfg.seam_weight * Sg
-        if not torch.isfinite(loss):
-            raise NeuralAtlasError(f"map optimisation diverged at step {step}; try a lower learning rate")
+        if not guard.accept(loss, step):
+            step += 1
+            continue
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        skipped += not finite_gradients(H.h)
-        if skipped > max(10, step // 10):
-            raise NeuralAtlasError(f"map optimisation diverged (non-finite gradients at {skipped} steps)")
+        guard.after_backward(step)
         opt.step()
         step += 1
         if step % 25 == 0 or step == 1:
@@ -269,8 +281,20 @@ def optimize_pair(src, tgt, P: np.ndarray, Q: np.ndarray, config: Optional[PairC
                             "boundary": float(B.detach()), **({"seam": float(Sg.detach())} if seam else {})})
         if callback is not None:
             callback(step, H)
-    return H, {"iterations": step, "seconds": round(time.perf_counter() - t0, 3), "history": history,
-               "rotation": R.tolist(), "config": asdict(cfg)}
+    events, reductions, iterations = list(guard.events), guard.reductions, step
+    if refine:
+        from .refine import refine_vertex_map
+
+        steps_b = cfg.refine_steps if cfg.refine_steps is not None else cfg.steps
+        H, rinfo = refine_vertex_map(H, src, tgt, P, Q, cfg, budget_s=max(cfg.budget_s - (time.perf_counter() - t0), 0.0),
+                                     steps=steps_b, elapsed_s=time.perf_counter() - t0,
+                                     callback=None if callback is None else (lambda k, m: callback(iterations + k, m)))
+        history += [{**h, "step": iterations + h["step"]} for h in rinfo["history"]]
+        events += [{**e, "stage": "vertices"} for e in rinfo["events"]]
+        reductions += rinfo["lr_reductions"]
+        iterations += rinfo["iterations"]
+    return H, {"iterations": iterations, "seconds": round(time.perf_counter() - t0, 3), "history": history,
+               "rotation": R.tolist(), "config": asdict(cfg), "events": events, "lr_reductions": reductions}
 
 
 def _distortion_figures(M: torch.Tensor, valid: torch.Tensor) -> dict:
@@ -287,7 +311,7 @@ def _distortion_figures(M: torch.Tensor, valid: torch.Tensor) -> dict:
 
 @torch.no_grad()
 def evaluate_pair(H, src, tgt, P: np.ndarray, Q_xyz: np.ndarray, *, samples: int = 50_000, seed: int = 7,
-                  heldout: Optional[tuple[np.ndarray, np.ndarray]] = None) -> dict:
+                  heldout: Optional[tuple[np.ndarray, np.ndarray]] = None, vertex_map: bool = True) -> dict:
     """Figures of f measured over the source surface (samples uniform by area, so means are area-weighted).
 
     ``P``: (K, 2) source keypoints in Ω; ``Q_xyz``: (K, 3) target keypoints in the
@@ -357,7 +381,49 @@ def evaluate_pair(H, src, tgt, P: np.ndarray, Q_xyz: np.ndarray, *, samples: int
            "outside_fraction": float((~inside).double().mean()), "boundary_error": bnd_err, "fitted": fitted}
     if heldout is not None:
         out["heldout_keypoint_error_rel"] = kp_err(*heldout)
+    if vertex_map:
+        out.update(vertex_map_figures(H, src, tgt))
     return out
+
+
+@torch.no_grad()
+def source_vertex_images(H, src, tgt) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The vertex map a user gets: the source's *uncut* mesh and the image of every vertex through H.
+
+    Returns ``(V (N, 3), F (F, 3), V_img (N, 3))`` in normalised coordinates, N the cleaned
+    (uncut) source's vertices; a seam vertex is sent through its first copy in Ω, as
+    ``transfer`` does for an input vertex id. The image is the target mesh map at H(uv)
+    (points of H outside Ω are pulled onto its boundary), or the analytic target's point.
+    """
+    ss = src.surface
+    n = int(ss.J.max()) + 1
+    first = np.full(n, -1, dtype=np.int64)
+    order = np.arange(ss.J.shape[0])[::-1]
+    first[ss.J[order]] = order
+    V = np.zeros((n, 3))
+    V[ss.J] = ss.V
+    q = H(torch.as_tensor(ss.UV[first], dtype=torch.float32)).double()
+    q = _clamped(q) * (1 - 1e-9)
+    if getattr(tgt, "surface", None) is not None:
+        X = tgt.surface.points_of_uv(q.numpy())
+    else:
+        X = tgt(q.float()).double().numpy()
+    return V, ss.J[ss.F], X
+
+
+def vertex_map_figures(H, src, tgt) -> dict:
+    """:func:`~neuralatlas.metrics.vertex_map_distortion` of the delivered vertex map, keys prefixed ``vm_``.
+
+    ``vm_sd_mean``, ``vm_sd_median``, ``vm_sd_p99`` (area-weighted symmetric Dirichlet, both shapes
+    at unit area), ``vm_flipped_area``, ``vm_collapsed_area`` (source-area fractions), ``vm_coverage``
+    (fraction of the target's area reached).
+    """
+    from ..metrics import vertex_map_distortion
+
+    V, F, X = source_vertex_images(H, src, tgt)
+    ts = getattr(tgt, "surface", None)
+    m = vertex_map_distortion(V, F, X, V_tgt=None if ts is None else ts.V, F_tgt=None if ts is None else ts.F)
+    return {f"vm_{k}": v for k, v in m.items() if k != "faces"}
 
 
 def _diag(m) -> float:
