@@ -1,138 +1,294 @@
-"""Benchmark: surface-to-surface map teddy_1 → teddy_2 (SHREC'07), default vs paper settings.
+"""Benchmark: surface-to-surface maps, pairs × methods, resumable cell by cell.
 
-    .venv/bin/python benchmarks/map_benchmark.py [--budget 180] [--long 1200]
+    .venv/bin/python benchmarks/map_benchmark.py [--budget 300] [--fit-budget 60] [--cells PAIR:METHOD,...]
+    .venv/bin/python benchmarks/map_benchmark.py --render      # table and pictures from the finished cells
 
-Both teddies are cut through the same six keypoints (ear, hand, foot, foot,
-hand, ear: SHREC rows 22, 7, 12, 13, 9, 23), fit with the fast preset (30 s
-each), and mapped with four more keypoints as interior constraints (rows 0,
-15, 16, 21: head, belly, back, chest); the other 14 SHREC keypoints are held
-out and only measured. Distortion is that of the delivered map (exact Jacobians of the
-two meshes' parameterisations, what ``transfer`` returns); the column "fitted" is the same
-mean through the fitted maps φ, ψ that the optimiser sees. (A cut through ears and feet only passed the right hand
-on different sides on the two teddies: that constraint then sat 0.8 apart in
-the two disks and no continuous map can meet it; ``map`` now warns about such
-cuts.) A probe of 20k source
-samples records D_iso (mean, ε = 0, area-weighted) every ~10 s of
-optimisation (evaluation time excluded). With --long S, the default
-settings also run for S seconds, to compare its value at --budget with it.
-Writes benchmarks/results/map.json and map.md.
+Pairs (both shapes cut through the ``cut`` keypoints, the ``constraints`` are interior
+keypoint constraints, every other keypoint is held out and only measured):
+
+* ``cow_spot``: cow → spot, keypoints picked once by geometry (benchmarks/data/cow.vts,
+  spot.vts: four leg tips, muzzle, between the horns); cut through the leg tips, muzzle a
+  constraint, between-the-horns held out;
+* ``ant``: ant_1 → ant_2 (SHREC'07); ``teddy``: teddy_1 → teddy_2 (SHREC'07, the rows of the
+  earlier benchmark).
+
+Methods: ``proxy`` (H = R, no optimisation), ``paper`` (the paper's formulation),
+``fast-mlp`` (the previous fast map: the MLP h alone), ``fast`` (MLP then vertex stage), each
+with the same map budget (``--budget``), and ``fast-180`` (the new map at 180 s, so that both
+fits and the map take ≤ 5 minutes). The fits (fast preset, ``--fit-budget`` s each) are done
+once per pair and cached in benchmarks/cache/ (not committed); their seconds are recorded.
+
+Every cell runs in its own process (so its peak memory is its own), is appended to
+benchmarks/results/map_cells.jsonl with commit, machine (CPU model, cores, torch version and
+threads) and the load average before and after, and is skipped when it is already there.
+Evaluation is outside the clock. The table benchmarks/results/map.md is rendered from whatever
+cells exist.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import platform
+import resource
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-
 HERE = Path(__file__).resolve().parent
-DATA = HERE.parent.parent / "shared" / "data" / "shrec07"
-CUT = [22, 7, 12, 13, 9, 23]
-CONSTRAINTS = [0, 15, 16, 21]
+ROOT = HERE.parent
+SHREC = ROOT.parent / "shared" / "data" / "shrec07"
+MESHES = ROOT.parent / "shared" / "data" / "meshes"
+RESULTS = HERE / "results"
+CELLS = RESULTS / "map_cells.jsonl"
+CACHE = HERE / "cache"
+
+PAIRS = {
+    "cow_spot": dict(src=(MESHES / "cow.obj", HERE / "data" / "cow.vts"), tgt=(MESHES / "spot.obj", HERE / "data" / "spot.vts"),
+                     cut=[0, 1, 2, 3, 4], constraints=[]),
+    "ant": dict(src=(SHREC / "ant_1.obj", SHREC / "ant_1.vts"), tgt=(SHREC / "ant_2.obj", SHREC / "ant_2.vts"),
+                cut=None, constraints=None),
+    "teddy": dict(src=(SHREC / "teddy_1.obj", SHREC / "teddy_1.vts"), tgt=(SHREC / "teddy_2.obj", SHREC / "teddy_2.vts"),
+                  cut=[22, 7, 12, 13, 9, 23], constraints=[0, 15, 16, 21]),
+}
+METHODS = ["proxy", "paper", "fast-mlp", "fast", "fast-180"]
+
+
+def _rows(vts: Path) -> list[str]:
+    return [l for l in vts.read_text().splitlines() if l.strip()]
+
+
+def _spread(vts: Path, k: int) -> list[int]:
+    """k keypoint rows by farthest-point sampling (Euclidean), starting at the highest."""
+    import numpy as np
+
+    X = np.array([[float(t) for t in l.split()[1:4]] for l in _rows(vts)])
+    out = [int(np.argmax(X[:, 1]))]
+    d = np.linalg.norm(X - X[out[0]], axis=1)
+    while len(out) < k:
+        out.append(int(np.argmax(d)))
+        d = np.minimum(d, np.linalg.norm(X - X[out[-1]], axis=1))
+    return out
+
+
+def pair_rows(name: str) -> tuple[list[int], list[int], list[int]]:
+    p = PAIRS[name]
+    n = len(_rows(p["src"][1]))
+    if p["cut"] is None:  # ant: six spread keypoints cut through, four more as constraints
+        order = _spread(p["src"][1], 10)
+        cut, cons = order[:6], order[6:]
+    else:
+        cut, cons = p["cut"], p["constraints"]
+    held = [i for i in range(n) if i not in cut + cons]
+    return cut, cons, held
 
 
 def _subset(vts: Path, rows: list[int], out: Path) -> Path:
-    lines = vts.read_text().splitlines()
+    lines = _rows(vts)
     out.write_text("\n".join(lines[i] for i in rows) + "\n")
     return out
 
 
-def main() -> None:
+def _fitted(name: str, fit_budget: float):
+    """The two fitted maps of a pair (cached) and their fit seconds."""
     import neuralatlas as na
-    from neuralatlas.io.keypoints import read_keypoints
     from neuralatlas.maps import fit_surface_map, preset
-    from neuralatlas.maps.pair import map_surfaces
-    from neuralatlas.maps.surface_to_surface import evaluate_pair, pair_preset
+    from neuralatlas.maps.surface_map import NeuralSurfaceMap
 
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--src", default="teddy_1")
-    ap.add_argument("--tgt", default="teddy_2")
-    ap.add_argument("--budget", type=float, default=180.0)
-    ap.add_argument("--long", type=float, default=0.0)
-    ap.add_argument("--fit-budget", type=float, default=30.0)
-    a = ap.parse_args()
+    cut, _, _ = pair_rows(name)
+    CACHE.mkdir(exist_ok=True)
+    out, secs = [], []
     tmp = Path(tempfile.mkdtemp())
-    n_kp = len((DATA / f"{a.src}.vts").read_text().splitlines())
-    held = [i for i in range(n_kp) if i not in CUT + CONSTRAINTS]
-    maps, kps, hos = [], [], []
-    for name in (a.src, a.tgt):
-        vts = DATA / f"{name}.vts"
-        cut = _subset(vts, CUT, tmp / f"{name}_cut.vts")
-        surf = na.prepare(DATA / f"{name}.obj", cut_through=cut)
-        maps.append(fit_surface_map(surf, preset("fast", budget_s=a.fit_budget)))
-        kps.append(read_keypoints(_subset(vts, CUT + CONSTRAINTS, tmp / f"{name}_kp.vts")))
-        hos.append(read_keypoints(_subset(vts, held, tmp / f"{name}_held.vts")))
-    runs = [("fast", a.budget), ("paper", a.budget)] + ([("fast", a.long)] if a.long else [])
-    rows = []
-    for name, budget in runs:
-        trace, state = [], {"eval": 0.0, "t0": time.perf_counter(), "last": -1e9}
-
-        def callback(step, H):
-            now = time.perf_counter()
-            t = now - state["t0"] - state["eval"]
-            if t - state["last"] >= 10.0:
-                m = evaluate_pair(H, maps[0], maps[1], None, None, samples=20000, seed=3)
-                trace.append((round(t, 1), m["d_iso_mean"], m["flipped_fraction"]))
-                state["last"] = t
-                state["eval"] += time.perf_counter() - now
-
-        cfg = pair_preset(name, budget_s=budget)
-        state["t0"] = time.perf_counter()
-        pair = map_surfaces(maps[0], maps[1], kps[0], kps[1], cfg, heldout=(hos[0], hos[1]), callback=callback)
-        m = pair.meta["metrics"]
-        rows.append({"preset": name, "budget_s": budget, **{k: v for k, v in m.items() if k != "proxy"},
-                     "proxy": m["proxy"], "trace": trace, "warnings": pair.meta["warnings"]})
-        print(f"done {name} {budget}", flush=True)
-    head = ("| settings | budget s | its | D_iso mean | D_iso median | D_iso p99 | D_iso mean, fitted maps | D_conf median "
-            "| flipped % | keypoint err | held-out err | seam gap | coverage | boundary err |")
-    lines = [head, "|" + "|".join(["---"] * (head.count("|") - 1)) + "|"]
-
-    def row(label, r, budget="", its=""):
-        return (f"| {label} | {budget} | {its} | {r['d_iso_mean']:.3f} | {r['d_iso_median']:.3f} | {r['d_iso_p99']:.1f} "
-                f"| {r['fitted']['d_iso_mean']:.2f} | {r['d_conf_median']:.3f} "
-                f"| {100 * r['flipped_fraction']:.3f} | {r['keypoint_error_rel']:.4f} | "
-                f"{r.get('heldout_keypoint_error_rel', float('nan')):.4f} | {r.get('seam_error_rel') or float('nan'):.4f} "
-                f"| {r['coverage']:.3f} | {r['boundary_error']:.4f} |")
-
-    lines.append(row("proxy (h = R)", rows[0]["proxy"]))
-    for r in rows:
-        lines.append(row(r["preset"], r, f"{r['budget_s']:.0f}", r["iterations"]))
-    if a.long:
-        short, long_ = rows[0]["d_iso_mean"], rows[-1]["d_iso_mean"]
-        lines.append(f"\nfast at {a.budget:.0f} s vs {a.long:.0f} s: D_iso mean {short:.3f} vs {long_:.3f} "
-                     f"({100 * (short / long_ - 1):+.1f} %)")
-    lines.append("\nD_iso mean over time (s: value): " + "; ".join(
-        f"{r['preset']}@{r['budget_s']:.0f}: " + ", ".join(f"{t:.0f}: {d:.2f}" for t, d, _ in r["trace"]) for r in rows))
-    table = "\n".join(lines)
-    print(table)
-    (HERE / "results").mkdir(exist_ok=True)
-    (HERE / "results" / "map.json").write_text(json.dumps(rows, indent=1))
-    (HERE / "results" / "map.md").write_text(table + "\n")
-    _plot(rows, rows[0]["proxy"]["d_iso_mean"], HERE / "results" / "map.png")
+    for side in ("src", "tgt"):
+        obj, vts = PAIRS[name][side]
+        path = CACHE / f"{name}_{side}_{fit_budget:.0f}.npz"
+        if path.exists():
+            m = NeuralSurfaceMap.load(path)
+        else:
+            surf = na.prepare(obj, cut_through=_subset(vts, cut, tmp / f"{side}_cut.vts"))
+            m = fit_surface_map(surf, preset("fast", budget_s=fit_budget))
+            m.save(path)
+        out.append(m)
+        secs.append((m.meta.get("fit") or {}).get("seconds") or m.meta.get("seconds"))
+    return out, secs
 
 
-def _plot(rows, proxy: float, path: Path) -> None:
-    """Distortion-versus-time curves (probe of 20k samples every ~10 s) of every run."""
+def _machine() -> dict:
+    import torch
+
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "threads": torch.get_num_threads()}
+
+
+def _commit() -> str:
+    r = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no", "src"],
+                           capture_output=True, text=True).stdout.strip()
+    return r.stdout.strip() + ("+dirty" if dirty else "")
+
+
+def run_cell(pair: str, method: str, budget: float, fit_budget: float) -> dict:
+    import numpy as np
+    import torch
+
+    from neuralatlas.io.keypoints import read_keypoints
+    from neuralatlas.maps.pair import map_surfaces
+    from neuralatlas.maps.planar import PlanarMapConfig, ResidualPlanarMap
+    from neuralatlas.maps.surface_to_surface import (CompositeMap, evaluate_pair, pair_preset, source_vertex_images)
+    from neuralatlas.metrics import face_symmetric_dirichlet
+
+    load0 = os.getloadavg()
+    (src, tgt), fit_secs = _fitted(pair, fit_budget)
+    cut, cons, held = pair_rows(pair)
+    tmp = Path(tempfile.mkdtemp())
+    kps, hos = [], []
+    for side in ("src", "tgt"):
+        vts = PAIRS[pair][side][1]
+        kps.append(read_keypoints(_subset(vts, cut + cons, tmp / f"{side}_kp.vts")))
+        hos.append(read_keypoints(_subset(vts, held, tmp / f"{side}_held.vts")))
+    preset_name = {"proxy": "fast-mlp", "fast-180": "fast"}.get(method, method)
+    b = 180.0 if method == "fast-180" else budget
+    cfg = pair_preset(preset_name, budget_s=b, **({"steps": 0} if method == "proxy" else {}))
+    pair_ = map_surfaces(src, tgt, kps[0], kps[1], cfg, heldout=(hos[0], hos[1]))
+    m = pair_.meta["metrics"]
+    r = dict(m["proxy"] if method == "proxy" else {k: v for k, v in m.items() if k != "proxy"})
+    r.pop("fitted", None)
+    V, F, X = source_vertex_images(pair_.H if method != "proxy" else
+                                   CompositeMap(ResidualPlanarMap(PlanarMapConfig(**cfg.network)),
+                                                np.asarray(pair_.meta["rotation"])), src, tgt)
+    d = face_symmetric_dirichlet(V / np.sqrt(np.pi), F, X / np.sqrt(np.pi))  # both shapes have area π
+    RESULTS.mkdir(exist_ok=True)
+    np.savez_compressed(CACHE / f"faces_{pair}_{method}.npz", V=V, F=F, sd=d)
+    return {"pair": pair, "method": method, "preset": preset_name, "budget_s": b if method != "proxy" else 0.0,
+            "train_seconds": m["seconds"] if method != "proxy" else 0.0, "iterations": m["iterations"],
+            "fit_seconds": fit_secs, "fit_budget_s": fit_budget, "peak_rss_mb": round(
+                resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
+            "metrics": r, "lr_reductions": m.get("lr_reductions"), "warnings": pair_.meta["warnings"],
+            "keypoints": {"cut": cut, "constraints": cons, "held_out": held},
+            "commit": _commit(), "machine": _machine(), "load_before": list(load0), "load_after": list(os.getloadavg()),
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+
+
+def done_cells() -> dict:
+    out = {}
+    if CELLS.exists():
+        for line in CELLS.read_text().splitlines():
+            if line.strip():
+                c = json.loads(line)
+                out[(c["pair"], c["method"])] = c
+    return out
+
+
+def render() -> None:
+    cells = done_cells()
+    head = ("| pair | method | SD mean | SD median | SD p99 | mean / median | flipped % | collapsed % | coverage "
+            "| held-out err | proxy held-out | train s | fits s | peak MB | load before → after |")
+    lines = ["# Surface-to-surface maps: the delivered vertex map", "",
+             "Every source vertex sent through the map; each source triangle mapped linearly onto the triangle of its "
+             "vertices' images; both shapes at unit area (`neuralatlas.metrics.vertex_map_distortion`). Same map "
+             "training budget for every method (the `budget` column; `fast-180` is the new map at 180 s so that both fits "
+             "and the map fit in 5 minutes); evaluation outside the clock; peak memory is the cell's process. Held-out "
+             "error: mean distance of the held-out keypoints relative to the target's bounding-box diagonal.", "",
+             head, "|" + "|".join(["---"] * (head.count("|") - 1)) + "|"]
+    for pair in PAIRS:
+        proxy_ho = (cells.get((pair, "proxy")) or {}).get("metrics", {}).get("heldout_keypoint_error_rel")
+        for method in METHODS:
+            c = cells.get((pair, method))
+            if c is None:
+                continue
+            r = c["metrics"]
+            fmt = lambda v, f: "n/a" if v is None else format(v, f)
+            lines.append(
+                f"| {pair} | {method} ({c['budget_s']:.0f} s) | {r['vm_sd_mean']:.2f} | {r['vm_sd_median']:.2f} | "
+                f"{r['vm_sd_p99']:.1f} | {r['vm_sd_mean'] / r['vm_sd_median']:.2f} | {100 * r['vm_flipped_area']:.3f} | "
+                f"{100 * r['vm_collapsed_area']:.3f} | {r['vm_coverage']:.3f} | "
+                f"{fmt(r.get('heldout_keypoint_error_rel'), '.4f')} | {fmt(proxy_ho, '.4f')} | {c['train_seconds']:.0f} | "
+                f"{'+'.join(f'{s:.0f}' for s in c['fit_seconds'] if s is not None)} | {c['peak_rss_mb']:.0f} | "
+                f"{c['load_before'][0]:.1f} → {c['load_after'][0]:.1f} |")
+    any_c = next(iter(cells.values()), None)
+    if any_c:
+        lines += ["", f"Machine: {any_c['machine']}; commits: {sorted({c['commit'] for c in cells.values()})}; "
+                      f"fits: fast preset, {any_c['fit_budget_s']:.0f} s each. Cells: benchmarks/results/map_cells.jsonl."]
+    missing = [f"{p}:{m}" for p in PAIRS for m in METHODS if (p, m) not in cells]
+    if missing:
+        lines += ["", "Not measured (yet): " + ", ".join(missing)]
+    (RESULTS / "map.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    for key in cells:
+        f = CACHE / f"faces_{key[0]}_{key[1]}.npz"
+        if f.exists() and key[1] in ("fast", "fast-mlp"):
+            _picture(f, RESULTS / f"map_faces_{key[0]}_{key[1]}.png", f"{key[0]}, {key[1]}")
+
+
+def _picture(npz: Path, png: Path, title: str) -> None:
+    """Per-face SD of the vertex map on the source mesh, two views, log colour scale."""
     import matplotlib
+    import numpy as np
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for r in rows:
-        t = [x[0] for x in r["trace"]]
-        d = [x[1] for x in r["trace"]]
-        ax.plot(t, d, marker=".", label=f"{r['preset']} ({r['budget_s']:.0f} s budget)")
-    ax.axhline(proxy, color="gray", ls="--", label="proxy (h = R)")
-    ax.set_xscale("symlog", linthresh=10)
-    ax.set_xlabel("optimisation time, s (2-core CPU)")
-    ax.set_ylabel("D_iso mean of the delivered map (area-weighted)")
-    ax.set_title("teddy_1 → teddy_2")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    z = np.load(npz)
+    V, F, d = z["V"], z["F"], np.where(np.isfinite(z["sd"]), z["sd"], 1e6)
+    fig = plt.figure(figsize=(10, 4.6))
+    norm = LogNorm(vmin=4.0, vmax=max(40.0, float(np.quantile(d, 0.999))))
+    cmap = plt.get_cmap("magma_r")
+    ax0 = None
+    for k, (elev, azim) in enumerate([(15, -60), (15, 120)]):
+        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        ax0 = ax0 or ax
+        pc = ax.plot_trisurf(V[:, 0], V[:, 1], V[:, 2], triangles=F, linewidth=0, antialiased=False, shade=False)
+        pc.set_facecolor(cmap(norm(d)))
+        ax.view_init(elev=elev, azim=azim)
+        lim = np.abs(V).max()
+        ax.set_xlim(-lim, lim); ax.set_ylim(-lim, lim); ax.set_zlim(-lim, lim)
+        ax.set_axis_off()
+    sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
+    fig.colorbar(sm, ax=fig.axes, shrink=0.7, label="symmetric Dirichlet per source face (4 = isometry)")
+    fig.suptitle(f"{title}: where the remaining distortion sits")
+    fig.savefig(png, dpi=90)
     plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--budget", type=float, default=300.0)
+    ap.add_argument("--fit-budget", type=float, default=60.0)
+    ap.add_argument("--cells", default="", help="comma-separated PAIR:METHOD (default: all, in table order)")
+    ap.add_argument("--one", default="", help="run this one cell in this process and append it (used by the driver)")
+    ap.add_argument("--render", action="store_true")
+    a = ap.parse_args()
+    if a.render:
+        render()
+        return
+    if a.one:
+        pair, method = a.one.split(":")
+        cell = run_cell(pair, method, a.budget, a.fit_budget)
+        with open(CELLS, "a") as f:
+            f.write(json.dumps(cell) + "\n")
+        print(f"cell {pair}:{method} done: SD mean {cell['metrics']['vm_sd_mean']:.2f}", flush=True)
+        return
+    todo = ([tuple(c.split(":")) for c in a.cells.split(",")] if a.cells else
+            [(p, m) for m in ("proxy", "fast", "fast-180", "fast-mlp", "paper") for p in PAIRS])
+    for pair, method in todo:
+        if (pair, method) in done_cells():
+            print(f"skip {pair}:{method} (done)", flush=True)
+            continue
+        r = subprocess.run([sys.executable, __file__, "--one", f"{pair}:{method}", "--budget", str(a.budget),
+                            "--fit-budget", str(a.fit_budget)])
+        if r.returncode != 0:
+            print(f"cell {pair}:{method} failed ({r.returncode})", flush=True)
+    render()
 
 
 if __name__ == "__main__":
