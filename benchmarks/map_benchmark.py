@@ -7,8 +7,10 @@ Pairs (both shapes cut through the ``cut`` keypoints, the ``constraints`` are in
 keypoint constraints, every other keypoint is held out and only measured):
 
 * ``cow_spot``: cow → spot, keypoints picked once by geometry (benchmarks/data/cow.vts,
-  spot.vts: four leg tips, muzzle, between the horns); cut through the leg tips, muzzle a
-  constraint, between-the-horns held out;
+  spot.vts, rows: front-left, front-right, back-left, back-right leg tip, muzzle, between the
+  horns, and three held-out points: tail end, top of the back, belly); cut through muzzle →
+  horns → front-right → front-left → back-left → back-right (with fewer keypoints in the cut,
+  the cut paths passed the remaining ones on different sides of the two shapes);
 * ``ant``: ant_1 → ant_2 (SHREC'07); ``teddy``: teddy_1 → teddy_2 (SHREC'07, the rows of the
   earlier benchmark).
 
@@ -47,7 +49,7 @@ CACHE = HERE / "cache"
 
 PAIRS = {
     "cow_spot": dict(src=(MESHES / "cow.obj", HERE / "data" / "cow.vts"), tgt=(MESHES / "spot.obj", HERE / "data" / "spot.vts"),
-                     cut=[0, 1, 2, 3, 4], constraints=[]),
+                     cut=[4, 5, 1, 0, 2, 3], constraints=[]),
     "ant": dict(src=(SHREC / "ant_1.obj", SHREC / "ant_1.vts"), tgt=(SHREC / "ant_2.obj", SHREC / "ant_2.vts"),
                 cut=None, constraints=None),
     "teddy": dict(src=(SHREC / "teddy_1.obj", SHREC / "teddy_1.vts"), tgt=(SHREC / "teddy_2.obj", SHREC / "teddy_2.vts"),
@@ -279,7 +281,7 @@ def main() -> None:
         print(f"cell {pair}:{method} done: SD mean {cell['metrics']['vm_sd_mean']:.2f}", flush=True)
         return
     todo = ([tuple(c.split(":")) for c in a.cells.split(",")] if a.cells else
-            [(p, m) for m in ("proxy", "fast", "fast-180", "fast-mlp", "paper") for p in PAIRS])
+            [(p, m) for m in ("proxy", "fast-mlp", "paper", "fast", "fast-180") for p in PAIRS])
     for pair, method in todo:
         if (pair, method) in done_cells():
             print(f"skip {pair}:{method} (done)", flush=True)

@@ -411,6 +411,20 @@ def source_vertex_images(H, src, tgt) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return V, ss.J[ss.F], X
 
 
+def _target_normals(tgt, H, src) -> np.ndarray:
+    """Normal (N, 3) of the target face that each uncut source vertex's image lies on."""
+    ss, ts = src.surface, tgt.surface
+    n = int(ss.J.max()) + 1
+    first = np.full(n, -1, dtype=np.int64)
+    order = np.arange(ss.J.shape[0])[::-1]
+    first[ss.J[order]] = order
+    with torch.no_grad():
+        q = _clamped(H(torch.as_tensor(ss.UV[first], dtype=torch.float32)).double()) * (1 - 1e-9)
+    f, _ = ts.locate_uv(q.numpy(), snap=True)
+    V, F = ts.V, ts.F
+    return np.cross(V[F[f, 1]] - V[F[f, 0]], V[F[f, 2]] - V[F[f, 0]])
+
+
 def vertex_map_figures(H, src, tgt) -> dict:
     """:func:`~neuralatlas.metrics.vertex_map_distortion` of the delivered vertex map, keys prefixed ``vm_``.
 
@@ -422,7 +436,8 @@ def vertex_map_figures(H, src, tgt) -> dict:
 
     V, F, X = source_vertex_images(H, src, tgt)
     ts = getattr(tgt, "surface", None)
-    m = vertex_map_distortion(V, F, X, V_tgt=None if ts is None else ts.V, F_tgt=None if ts is None else ts.F)
+    N = None if ts is None else _target_normals(tgt, H, src)
+    m = vertex_map_distortion(V, F, X, V_tgt=None if ts is None else ts.V, F_tgt=None if ts is None else ts.F, N_img=N)
     return {f"vm_{k}": v for k, v in m.items() if k != "faces"}
 
 

@@ -17,13 +17,6 @@ import torch
 __all__ = ["face_symmetric_dirichlet", "vertex_map_face_energy", "vertex_map_distortion"]
 
 
-def _frames(X0, X1, X2):
-    """Edge matrix of each source triangle in its own orthonormal 2D frame: (F, 2, 2) [e1 e2] and its area (F,)."""
-    e1, e2 = X1 - X0, X2 - X0
-    l1 = e1.norm(dim=1) if torch.is_tensor(e1) else np.linalg.norm(e1, axis=1)
-    return e1, e2, l1
-
-
 def vertex_map_face_energy(Vs, F, Vi, *, normals=None, eps: float = 0.0):
     """Per-face symmetric Dirichlet of the PL map Vs[F] → Vi[F] (torch, differentiable in ``Vi``).
 
@@ -78,13 +71,17 @@ def _weighted_quantile(x: np.ndarray, w: np.ndarray, q: float) -> float:
 
 def vertex_map_distortion(V_src: np.ndarray, F_src: np.ndarray, V_img: np.ndarray, *,
                           V_tgt: Optional[np.ndarray] = None, F_tgt: Optional[np.ndarray] = None,
-                          collapse_ratio: float = 1e-4, coverage_samples: Optional[int] = None,
-                          seed: int = 0) -> dict:
+                          N_img: Optional[np.ndarray] = None, collapse_ratio: float = 1e-4,
+                          coverage_samples: Optional[int] = None, seed: int = 0) -> dict:
     """Distortion, flips, collapse and coverage of a vertex map, as the inter-surface literature reports them.
 
     ``V_src``: (N, 3), ``F_src``: (F, 3) the source mesh (not cut: a vertex on a seam has one
     image); ``V_img``: (N, 3) the image of every source vertex. ``V_tgt``, ``F_tgt``: the target
-    mesh (for unit-area scaling, flips against its normals and coverage).
+    mesh (for unit-area scaling, flips against its normals and coverage). ``N_img``: optional
+    (N, 3) target normal at each image point (e.g. of the target face it lies on); the reference
+    normal of an image triangle is then the sum of its three vertices' (otherwise the normal of
+    the target face closest to the image triangle's centroid, which can be the far side of a
+    limb thinner than the triangle).
 
     Both shapes are scaled to unit area (the images by the target's area, or by their own
     without a target). Returns
@@ -94,7 +91,7 @@ def vertex_map_distortion(V_src: np.ndarray, F_src: np.ndarray, V_img: np.ndarra
     * ``collapsed_area``: source-area fraction of faces whose image area is below
       ``collapse_ratio`` × their source area (both normalised); these have SD ≥ 2/collapse_ratio;
     * ``flipped_area``: source-area fraction of faces whose image normal points against the target
-      normal at the image (the closest target face to the image centroid); null without a target;
+      normal at the image (see ``N_img``); null without a target or ``N_img``;
     * ``coverage``: fraction of the target's area reached: target faces closest to points sampled
       uniformly on the image triangles (``coverage_samples``, default 20 per target face, at least
       10⁵), weighted by their area; null without a target;
@@ -115,7 +112,10 @@ def vertex_map_distortion(V_src: np.ndarray, F_src: np.ndarray, V_img: np.ndarra
     else:
         s_img = 1.0 / np.sqrt(max(_area(V_img, F_src), 1e-300))
     normals = None
-    if has_t:
+    if N_img is not None:
+        N_img = np.asarray(N_img, dtype=np.float64)
+        normals = torch.as_tensor(N_img[F_src].sum(1))
+    elif has_t:
         import igl
 
         cen = V_img[F_src].mean(1)
@@ -136,7 +136,7 @@ def vertex_map_distortion(V_src: np.ndarray, F_src: np.ndarray, V_img: np.ndarra
                    sd_p99=_weighted_quantile(d, wo, 0.99))
     else:
         out.update(sd_mean=float("nan"), sd_median=float("nan"), sd_p99=float("nan"))
-    out["flipped_area"] = float(w[ok & (ratio < 0)].sum()) if has_t else None
+    out["flipped_area"] = float(w[ok & (ratio < 0)].sum()) if normals is not None else None
     if has_t:
         out["coverage"] = _coverage(V_img, F_src, V_tgt, F_tgt, coverage_samples, seed)
     else:

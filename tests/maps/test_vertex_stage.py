@@ -1,0 +1,161 @@
+"""The vertex stage of maps, the step guard, and every map preset's smoke test."""
+import numpy as np
+import pytest
+import torch
+from matplotlib.tri import Triangulation
+
+import neuralatlas as na
+from meshes import sphere, write_obj
+from neuralatlas.geometry.sampling import UVLocator
+from neuralatlas.io.keypoints import read_keypoints
+from neuralatlas.maps import fit_surface_map, preset
+from neuralatlas.maps.pair import map_surfaces
+from neuralatlas.maps.planar import PlanarMapConfig, ResidualPlanarMap
+from neuralatlas.maps.refine import VertexRefinedMap
+from neuralatlas.maps.schedule import StepGuard
+from neuralatlas.maps.surface_to_surface import PAIR_PRESETS, CompositeMap, pair_preset
+
+CUT = [0, 5, 11]
+
+
+class _Disk:
+    """A triangulated unit disk with the locate_uv of a prepared surface."""
+
+    def __init__(self, rings=16):
+        pts = [[0.0, 0.0]]
+        for k in range(1, rings + 1):
+            r = k / rings
+            n = max(6, int(2 * np.pi * r * rings))
+            t = np.arange(n) / n * 2 * np.pi + k
+            pts += list(np.c_[r * np.cos(t), r * np.sin(t)])
+        self.UV = np.array(pts)
+        self.F = Triangulation(self.UV[:, 0], self.UV[:, 1]).triangles.astype(np.int64)
+        self._loc = UVLocator(self.F, self.UV)
+
+    def locate_uv(self, uv, snap=True):
+        return self._loc(uv, snap=snap)
+
+
+def _disk_points(rng, n):
+    r, t = np.sqrt(rng.random(n)) * 0.999, rng.random(n) * 2 * np.pi
+    return torch.as_tensor(np.c_[r * np.cos(t), r * np.sin(t)], dtype=torch.float32)
+
+
+def test_vertex_field_reaches_a_displacement_a_plain_mlp_cannot_in_the_same_steps():
+    torch.manual_seed(0)
+
+    def d(p):
+        return 0.03 * torch.stack([torch.sin(8 * p[:, 0]) * torch.cos(8 * p[:, 1]),
+                                   torch.cos(8 * p[:, 0] + 1) * torch.sin(8 * p[:, 1])], 1)
+
+    def fit(H, params):
+        opt, rng = torch.optim.Adam(params, lr=3e-3), np.random.default_rng(0)
+        for _ in range(80):
+            p = _disk_points(rng, 512)
+            loss = ((H(p) - p - d(p)) ** 2).sum(1).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        p = _disk_points(np.random.default_rng(1), 4000)
+        with torch.no_grad():
+            return float((H(p) - p - d(p)).norm(dim=1).mean())
+
+    mlp = CompositeMap(ResidualPlanarMap(PlanarMapConfig(beta=30.0)), np.eye(2))
+    vm = VertexRefinedMap(CompositeMap(ResidualPlanarMap(PlanarMapConfig(beta=30.0)), np.eye(2)), _Disk())
+    e_mlp, e_vm = fit(mlp, list(mlp.h.parameters())), fit(vm, [vm.dQ])
+    assert e_vm < 2e-3            # mean |d| is ~0.02: linear interpolation on ~800 vertices
+    assert e_mlp > 5 * e_vm
+
+
+def test_vertex_map_jacobian_matches_finite_differences():
+    torch.manual_seed(0)
+    disk = _Disk(8)
+    vm = VertexRefinedMap(CompositeMap(ResidualPlanarMap(PlanarMapConfig(beta=30.0)), np.eye(2)), disk,
+                          0.01 * torch.randn(len(disk.UV), 2)).double()
+    p = _disk_points(np.random.default_rng(2), 50).double() * 0.9
+    _, J = vm.forward_with_jacobian(p)
+    h = 1e-6  # the map is linear on each triangle: a small step stays in it for almost every point
+    fd = torch.stack([(vm(p + h * e) - vm(p - h * e)) / (2 * h) for e in torch.eye(2, dtype=p.dtype)], dim=2)
+    close = (J - fd).abs().amax(dim=(1, 2)) < 1e-3
+    assert close.float().mean() > 0.9
+
+
+def test_step_guard_undoes_an_exploding_step_and_halves_the_step():
+    x = torch.tensor([3.0], requires_grad=True)
+    opt = torch.optim.SGD([x], lr=1.5)  # on x²: |x| grows ×2 each step at this rate
+    guard = StepGuard([x], opt)
+    for _ in range(60):
+        for g in opt.param_groups:
+            g["lr"] = 1.5 * guard.lr_scale
+        loss = (x ** 2).sum()
+        if not guard.accept(loss, 0):
+            continue
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert guard.reductions >= 1 and guard.events[0]["event"] == "undone"
+    assert abs(float(x)) < 1e-3
+
+
+def test_step_guard_refuses_a_non_finite_start():
+    x = torch.tensor([1.0], requires_grad=True)
+    guard = StepGuard([x], torch.optim.SGD([x], lr=0.1))
+    with pytest.raises(na.errors.NeuralAtlasError):
+        guard.accept(torch.tensor(float("nan")), 0)
+
+
+def _limbed(V, direction, length, width):
+    """Push the vertices within ``width`` (radians) of ``direction`` out by ``length``: a long thin limb."""
+    u = direction / np.linalg.norm(direction)
+    ang = np.arccos(np.clip(V @ u / np.linalg.norm(V, axis=1), -1, 1))
+    w = np.clip(1 - ang / width, 0, 1) ** 0.5
+    return V + length * w[:, None] * u
+
+
+@pytest.fixture(scope="module")
+def limbs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("limbs")
+    V, F = sphere(3)
+    body = V * np.array([1.6, 0.8, 0.8])  # a capsule-like body
+    a = _limbed(body, np.array([0.3, 1.0, 0.0]), 1.6, 0.35)
+    b = _limbed(body * np.array([1.2, 1.0, 0.9]), np.array([-0.2, 1.0, 0.3]), 2.0, 0.3)
+    cut = d / "cut.txt"
+    cut.write_text("\n".join(map(str, CUT)))
+    kp = read_keypoints(cut)
+    maps = [fit_surface_map(na.prepare(write_obj(d / f"{n}.obj", X, F), cut_through=cut), preset("fast", steps=5))
+            for n, X in (("a", a), ("b", b))]
+    return maps, kp
+
+
+def test_vertex_stage_leaves_no_flips_on_thin_limbs_where_the_mlp_map_tails(limbs):
+    (src, tgt), kp = limbs
+    mlp = map_surfaces(src, tgt, kp, kp, pair_preset("fast-mlp", steps=150, batch_size=1024), seed=0).meta["metrics"]
+    new = map_surfaces(src, tgt, kp, kp, pair_preset("fast", steps=150, refine_steps=300, batch_size=1024),
+                       seed=0).meta["metrics"]
+    assert new["vm_flipped_area"] <= 1e-3 and new["vm_collapsed_area"] <= 1e-3
+    assert new["vm_coverage"] >= 0.95
+    assert new["vm_sd_p99"] < 0.7 * mlp["vm_sd_p99"]
+    assert new["vm_sd_mean"] < mlp["vm_sd_mean"]
+
+
+def test_a_learning_rate_100x_too_large_recovers_by_itself(limbs):
+    (src, tgt), kp = limbs
+    cfg = dict(steps=150, batch_size=1024)
+    ok = map_surfaces(src, tgt, kp, kp, pair_preset("fast-mlp", **cfg), seed=0)
+    hot = map_surfaces(src, tgt, kp, kp, pair_preset("fast-mlp", lr=0.3, **cfg), seed=0)
+    assert hot.meta["metrics"]["lr_reductions"] >= 1
+    assert any(e["event"] == "undone" for e in hot.meta["events"])
+    a, b = ok.meta["metrics"], hot.meta["metrics"]
+    assert b["vm_sd_mean"] == pytest.approx(a["vm_sd_mean"], rel=0.15)
+    assert b["keypoint_error_rel"] < a["keypoint_error_rel"] + 0.01
+
+
+@pytest.mark.parametrize("name", sorted(PAIR_PRESETS))
+def test_every_map_preset_runs_two_steps_and_round_trips(limbs, name, tmp_path):
+    (src, tgt), kp = limbs
+    pair = map_surfaces(src, tgt, kp, kp, pair_preset(name, steps=2, batch_size=256), seed=0)
+    m = pair.meta["metrics"]
+    assert m["iterations"] >= 2 and np.isfinite(m["vm_sd_mean"]) and np.isfinite(m["d_iso_mean"])
+    again = na.load(pair.save(tmp_path / "p.npz"))
+    uv = src.surface.sample_surface(50, seed=1).uv
+    assert np.allclose(again.transfer_uv(uv), pair.transfer_uv(uv), atol=1e-6)
