@@ -96,7 +96,7 @@ from ..io.npzfile import read_npz, write_npz
 from .pair import SurfacePair, _interior_keypoints, inconsistent_keypoints, landmark_constraints, map_surfaces
 from .parametrize import regular_points
 from .planar import PlanarMapConfig, ResidualPlanarMap
-from .schedule import StepBudget, finite_gradients
+from .schedule import StepBudget, StepGuard
 from .surface_map import NeuralSurfaceMap
 from .surface_to_surface import CompositeMap, PairConfig, _clamped, _mesh_target_jacobians, _sample_source, _seam_points, evaluate_pair, fit_rotation, pair_preset
 
@@ -462,10 +462,11 @@ def optimize_collection(maps: Sequence[NeuralSurfaceMap], P: Sequence[np.ndarray
     # continuity across shape 0's cut (Ω_c = Ω_0): both copies of a cut point of S_0 land on one
     # point of every S_i, so every F_{0→i}, and with it every F_{i→j}, is continuous across the cuts
     seam = pc.seam_weight > 0 and cfg.fix_reference and maps[0].surface.seam_twins.shape[0] > 0
-    step, history, skipped = 0, [], 0
+    step, history = 0, []
+    guard = StepGuard(params, opt)
     while not budget.done(step):
         for grp in opt.param_groups:
-            grp["lr"] = pc.lr * budget.scale(step)
+            grp["lr"] = pc.lr * budget.scale(step) * guard.lr_scale
         S = sorted(rng.choice(k, size=s, replace=False).tolist())
         if cfg.fix_reference:  # samples uniform on S_0 by area (as the pair samples its source)
             u = torch.as_tensor(_sample_source(maps[0], pc.batch_size, rng), dtype=torch.float32)
@@ -501,14 +502,14 @@ def optimize_collection(maps: Sequence[NeuralSurfaceMap], P: Sequence[np.ndarray
             Sg = torch.stack([((maps[i].surface.points_of_uv(_clamped(g[i](ua)))
                                 - maps[i].surface.points_of_uv(_clamped(g[i](ub)))) ** 2).sum(1).mean() for i in St]).mean()
             loss = loss + pc.seam_weight * Sg
-        if not torch.isfinite(loss):
-            raise NeuralAtlasError(f"collection optimisation diverged at step {step}; try a lower learning rate")
+        if not guard.accept(loss, step):  # a non-finite or exploding loss: undone, step size halved
+            if guard.stopped:
+                break
+            step += 1
+            continue
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        ok_grads = all([finite_gradients(gi.h) for gi in g])
-        skipped += not ok_grads
-        if skipped > max(10, step // 10):
-            raise NeuralAtlasError(f"collection optimisation diverged (non-finite gradients at {skipped} steps)")
+        guard.after_backward(step)
         opt.step()
         step += 1
         if step % 25 == 0 or step == 1:
@@ -520,7 +521,8 @@ def optimize_collection(maps: Sequence[NeuralSurfaceMap], P: Sequence[np.ndarray
     C_np = torch.cat([fixed, free]).detach().double().numpy()
     return g, C_np, {"iterations": step, "seconds": round(time.perf_counter() - t0, 3), "history": history,
                      "rotations": [r.tolist() for r in R], "shapes_per_step": s,
-                     "pairs_per_step": s * (s - 1) // 2, "stop_reason": budget.stop_reason}
+                     "pairs_per_step": s * (s - 1) // 2, "stop_reason": budget.stop_reason,
+                     "events": guard.events, "lr_reductions": guard.reductions}
 
 
 # ----------------------------------------------------------------------------- evaluation

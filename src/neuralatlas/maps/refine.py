@@ -14,15 +14,17 @@ result is judged by: the symmetric Dirichlet of the piecewise-linear *vertex map
 source triangle onto the triangle of its vertices' images f_T(H(uv_i)) on the target, f_T
 the target mesh map), area-weighted, plus
 
-* a fold barrier on the signed area of each image triangle in Ω_T (relative to its uv area):
-  λ_F Σ w_t relu(τ − r_t)², with τ a small fraction of the face's starting ratio;
+* a fold barrier on the signed area ratio r_t of each image triangle (its area over the source
+  face's, negative where its normal points against the target faces under its vertices, the
+  measure of :func:`~neuralatlas.metrics.vertex_map_distortion`):
+  λ_F Σ w_t (relu(τ_t − r_t) / τ_t)², τ_t 5 % of the face's starting |r_t|;
 * the boundary (|H| = 1 on ∂Ω_S, and H inside Ω), keypoints λ_C Σ|H(P) − Q|² and the seam
   (both copies of a cut vertex land on one target point), as in the MLP stage.
 
-Each vertex's displacement is parameterised in units of its own edge length in the image
-(δ_i = s_i z_i), so one Adam learning rate moves a vertex of a compressed leg and one of
-the belly by the same fraction of their triangles: without it a step that suits the
-belly flips the leg's triangles.
+Each vertex's displacement is parameterised in units of the smallest altitude of its image
+triangles in Ω_T (δ_i = s_i z_i), so one Adam learning rate moves a vertex of a compressed
+leg and one of the belly by the same fraction of their triangles: without it a step that
+suits the belly flips the leg's triangles.
 """
 from __future__ import annotations
 
@@ -36,7 +38,18 @@ from torch import nn
 from ..metrics.inter_surface import vertex_map_face_energy
 from .schedule import StepBudget, StepGuard
 
-__all__ = ["VertexRefinedMap", "refine_vertex_map"]
+__all__ = ["VertexRefinedMap", "refine_vertex_map", "target_vertex_normals"]
+
+
+def target_vertex_normals(surface) -> np.ndarray:
+    """Unit area-weighted vertex normals (#Vc, 3) of a prepared surface's cut mesh (copies of a seam vertex share one)."""
+    V, F, J = surface.V, surface.F, surface.J
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    acc = np.zeros((int(J.max()) + 1, 3))
+    for k in range(3):
+        np.add.at(acc, J[F[:, k]], fn)
+    n = acc[J]
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 
 def _face_uv_inverse(F: np.ndarray, UV: np.ndarray) -> np.ndarray:
@@ -93,12 +106,6 @@ class VertexRefinedMap(nn.Module):
         return y + (b[:, :, None] * d).sum(1), J + E @ self._inv[f].to(p.dtype)
 
 
-def _signed_uv_ratio(Q: torch.Tensor, F: torch.Tensor, uv_area2: torch.Tensor) -> torch.Tensor:
-    a, b, c = Q[F[:, 0]], Q[F[:, 1]], Q[F[:, 2]]
-    e1, e2 = b - a, c - a
-    return (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) / uv_area2
-
-
 def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budget_s: float,
                       steps: Optional[int] = None, callback=None, elapsed_s: float = 0.0) -> tuple[VertexRefinedMap, dict]:
     """Optimise the per-vertex displacement of :class:`VertexRefinedMap` over ``base`` (kept fixed).
@@ -115,23 +122,30 @@ def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budg
     UV = ss.UV
     with torch.no_grad():
         Q0 = base(torch.as_tensor(UV, dtype=torch.float32)).double()
-    Vs = torch.as_tensor(ss.V, dtype=torch.float64)
-    e1, e2 = UV[ss.F[:, 1]] - UV[ss.F[:, 0]], UV[ss.F[:, 2]] - UV[ss.F[:, 0]]
-    uv_area2 = torch.as_tensor(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    uv_area2 = torch.where(uv_area2.abs() < 1e-300, torch.full_like(uv_area2, 1e-300), uv_area2)
-    # per-vertex scale: mean length of the image edges around the vertex at the start
-    Fi = ss.F
-    E = np.concatenate([Fi[:, [0, 1]], Fi[:, [1, 2]], Fi[:, [2, 0]]])
-    L = np.linalg.norm(Q0.numpy()[E[:, 0]] - Q0.numpy()[E[:, 1]], axis=1)
-    s = np.zeros(len(UV))
-    c = np.zeros(len(UV))
-    np.add.at(s, E.ravel(), np.repeat(L, 2))
-    np.add.at(c, E.ravel(), 1)
-    scale = torch.as_tensor(np.maximum(s / np.maximum(c, 1), 1e-6))[:, None]
+    # the energy is that of the delivered vertex map on the *uncut* mesh: a seam vertex is sent
+    # through its first copy (as ``transfer`` sends an input vertex id); the other copies follow it
+    # through the seam term
+    n_u = int(ss.J.max()) + 1
+    first = np.full(n_u, -1, dtype=np.int64)
+    rev = np.arange(ss.J.shape[0])[::-1]
+    first[ss.J[rev]] = rev
+    first = torch.as_tensor(first)
+    Vu = np.zeros((n_u, 3))
+    Vu[ss.J] = ss.V
+    Vs = torch.as_tensor(Vu)
+    Fu = torch.as_tensor(ss.J[ss.F], dtype=torch.long)
+    # per-vertex scale: the smallest altitude of the image triangles (in Ω_T) around the vertex
+    Qn = Q0.numpy()
+    t = Qn[ss.F]
+    area2 = np.abs(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
+    longest = np.max(np.linalg.norm(t[:, [1, 2, 0]] - t, axis=2), axis=1)
+    alt = area2 / np.maximum(longest, 1e-300)
+    alt = np.maximum(alt, 1e-3 * np.median(alt))
+    sv = np.full(len(UV), np.inf)
+    for k in range(3):
+        np.minimum.at(sv, ss.F[:, k], alt)
+    scale = torch.as_tensor(np.where(np.isfinite(sv), sv, np.median(alt)))[:, None]
     z = torch.zeros(len(UV), 2, dtype=torch.float64, requires_grad=True)
-    with torch.no_grad():
-        r0 = _signed_uv_ratio(Q0, F, uv_area2)
-    tau = (0.05 * r0.clamp_min(0.0)).clamp_min(1e-12)
     A = torch.as_tensor(0.5 * np.linalg.norm(np.cross(ss.V[ss.F[:, 1]] - ss.V[ss.F[:, 0]],
                                                        ss.V[ss.F[:, 2]] - ss.V[ss.F[:, 0]]), axis=1))
     w = A / A.sum()
@@ -148,24 +162,42 @@ def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budg
         bP = torch.as_tensor(bP)
         FP = F[torch.as_tensor(fP)]
     Qt = torch.as_tensor(Q, dtype=torch.float64)
+    # the target's vertex normals, interpolated: a reference normal that is continuous in Q (a face's
+    # normal jumps when an image vertex crosses an edge, and with it the sign of a flip at a crease)
+    Nt = torch.as_tensor(target_vertex_normals(ts))
+    FtT = torch.as_tensor(ts.F, dtype=torch.long)
+    Jt_all = torch.as_tensor(ts.surface_jacobians)
+    Vt0 = torch.as_tensor(ts.V[ts.F[:, 0]])
+    Ut0 = torch.as_tensor(ts.UV[ts.F[:, 0]])
+
+    def image(Qv):
+        """Target points f_T(Q) (N, 3), differentiable, and the normals of their target faces."""
+        r = Qv.norm(dim=1)
+        Qc = torch.where((r > 1.0)[:, None], Qv / r.clamp_min(1e-12)[:, None], Qv)
+        ft, bt = ts.locate_uv(Qc.detach().numpy(), snap=True)
+        ft, bt = torch.as_tensor(ft), torch.as_tensor(bt)
+        X = Vt0[ft] + (Jt_all[ft] @ (Qc - Ut0[ft]).unsqueeze(-1)).squeeze(-1)
+        return X, (bt[:, :, None] * Nt[FtT[ft]]).sum(1), r
+
+    with torch.no_grad():
+        X0, N0, _ = image(Q0)
+        _, r0, _ = vertex_map_face_energy(Vs, Fu, X0[first], normals=N0[first][Fu].sum(1))
+    # the fold barrier's threshold: 5 % of the face's starting area ratio (of its size where it starts flipped)
+    tau = 0.05 * r0.abs().clamp_min(1e-3 * float(r0.abs().median()) + 1e-300)
     opt = torch.optim.Adam([z], lr=cfg.refine_lr)
     budget = StepBudget(steps=steps, budget_s=budget_s, final_ratio=cfg.lr_final_ratio)
     guard = StepGuard([z], opt)
     t0 = time.perf_counter()
     step, history = 0, []
-    Vt_n = None
     while not budget.done(step):
         for g in opt.param_groups:
             g["lr"] = cfg.refine_lr * budget.scale(step) * guard.lr_scale
         dQ = z * scale
         Qv = Q0 + dQ
-        r = Qv.norm(dim=1)
-        Qc = torch.where((r > 1.0)[:, None], Qv / r.clamp_min(1e-12)[:, None], Qv)
-        X = ts.points_of_uv(Qc)
-        D, _, _ = vertex_map_face_energy(Vs, F, X, eps=1e-8)
-        ratio = _signed_uv_ratio(Qv, F, uv_area2)
+        X, N, r = image(Qv)
+        D, ratio, _ = vertex_map_face_energy(Vs, Fu, X[first], normals=N[first][Fu].sum(1), eps=1e-10)
         fold = (torch.relu(tau - ratio) / tau) ** 2
-        Dm = (w * torch.where(ratio > 0, D, torch.zeros_like(D)).clamp(max=1e6)).sum()
+        Dm = (w * D.clamp(max=1e6)).sum()
         loss = Dm + cfg.refine_fold_weight * (w * fold).sum()
         B = ((r[bnd] - 1.0) ** 2).mean() + (torch.relu(r - 1.0) ** 2).mean()
         loss = loss + cfg.boundary_weight * B
@@ -177,6 +209,8 @@ def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budg
             Sg = ((X[twins[:, 0]] - X[twins[:, 1]]) ** 2).sum(1).mean()
             loss = loss + cfg.seam_weight * Sg
         if not guard.accept(loss, step):
+            if guard.stopped:
+                break
             step += 1
             continue
         opt.zero_grad(set_to_none=True)

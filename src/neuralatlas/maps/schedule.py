@@ -83,7 +83,9 @@ class StepGuard:
     recorded in ``events`` and it returns False (skip this step; multiply the learning rate by
     ``lr_scale``). ``after_backward(step)`` zeroes non-finite gradients (counted as an event).
     Raises :class:`~neuralatlas.errors.NeuralAtlasError` only when the very first loss is
-    non-finite (the input, not the step size, is at fault) or after ``max_reductions`` halvings.
+    non-finite (the input, not the step size, is at fault). After ``max_reductions`` halvings
+    ``stopped`` is set (the step size is then ~10⁻⁹ of the first, so further steps would change
+    nothing): the loop ends with the last good state, and the event says so.
     """
 
     def __init__(self, params, opt: torch.optim.Optimizer, *, factor: float = 10.0, window: int = 50,
@@ -93,6 +95,7 @@ class StepGuard:
         self.factor, self.window, self.max_reductions = float(factor), int(window), int(max_reductions)
         self.lr_scale = 1.0
         self.reductions = 0
+        self.stopped = False
         self.events: list[dict] = []
         self._good: list[float] = []
         self._state = None
@@ -129,8 +132,9 @@ class StepGuard:
         self.reductions += 1
         self.events.append({"step": step, "event": "undone", "loss": value if finite else str(value),
                             "median": ref, "lr_scale": self.lr_scale})
-        if self.reductions > self.max_reductions:
-            raise NeuralAtlasError(f"optimisation kept diverging: step size halved {self.reductions} times")
+        if self.reductions >= self.max_reductions:
+            self.stopped = True
+            self.events.append({"step": step, "event": f"stopped: step size halved {self.reductions} times"})
         return False
 
     def after_backward(self, step: int) -> None:

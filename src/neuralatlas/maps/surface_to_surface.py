@@ -99,7 +99,7 @@ class PairConfig:
     # ``refine_fraction`` of the budget (0: the MLP alone, the previous fast map ``fast-mlp``).
     refine_fraction: float = 0.5
     refine_steps: Optional[int] = None
-    refine_lr: float = 0.05
+    refine_lr: float = 0.05  # in units of each vertex's smallest incident altitude
     refine_fold_weight: float = 10.0
 
     def __post_init__(self):
@@ -268,6 +268,8 @@ def optimize_pair(src, tgt, P: np.ndarray, Q: np.ndarray, config: Optional[PairC
             Sg = (_seam_gap(H, tgt, ua, ub) ** 2).mean()
             loss = loss + cfg.seam_weight * Sg
         if not guard.accept(loss, step):
+            if guard.stopped:
+                break
             step += 1
             continue
         opt.zero_grad(set_to_none=True)
@@ -412,7 +414,11 @@ def source_vertex_images(H, src, tgt) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 
 def _target_normals(tgt, H, src) -> np.ndarray:
-    """Normal (N, 3) of the target face that each uncut source vertex's image lies on."""
+    """Target normal (N, 3) at each uncut source vertex's image: the target's vertex normals interpolated.
+
+    Continuous over the target (a face normal would decide a flip at a crease by which side of an
+    edge an image vertex lies on).
+    """
     ss, ts = src.surface, tgt.surface
     n = int(ss.J.max()) + 1
     first = np.full(n, -1, dtype=np.int64)
@@ -420,9 +426,10 @@ def _target_normals(tgt, H, src) -> np.ndarray:
     first[ss.J[order]] = order
     with torch.no_grad():
         q = _clamped(H(torch.as_tensor(ss.UV[first], dtype=torch.float32)).double()) * (1 - 1e-9)
-    f, _ = ts.locate_uv(q.numpy(), snap=True)
-    V, F = ts.V, ts.F
-    return np.cross(V[F[f, 1]] - V[F[f, 0]], V[F[f, 2]] - V[F[f, 0]])
+    from .refine import target_vertex_normals
+
+    f, b = ts.locate_uv(q.numpy(), snap=True)
+    return np.einsum("nk,nkd->nd", b, target_vertex_normals(ts)[ts.F[f]])
 
 
 def vertex_map_figures(H, src, tgt) -> dict:
