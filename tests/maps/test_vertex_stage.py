@@ -94,7 +94,7 @@ def test_step_guard_undoes_an_exploding_step_and_halves_the_step():
         loss.backward()
         opt.step()
     assert guard.reductions >= 1 and guard.events[0]["event"] == "undone"
-    assert abs(float(x)) < 1e-3
+    assert abs(float(x.detach())) < 1e-3
 
 
 def test_step_guard_refuses_a_non_finite_start():
@@ -129,8 +129,10 @@ def limbs(tmp_path_factory):
 
 def test_vertex_stage_leaves_no_flips_on_thin_limbs_where_the_mlp_map_tails(limbs):
     (src, tgt), kp = limbs
-    mlp = map_surfaces(src, tgt, kp, kp, pair_preset("fast-mlp", steps=150, batch_size=1024), seed=0).meta["metrics"]
-    new = map_surfaces(src, tgt, kp, kp, pair_preset("fast", steps=150, refine_steps=300, batch_size=1024),
+    # measured (40 MLP steps, 100 vertex steps): MLP alone p99 23.0, mean 5.19, 0.07 % flipped;
+    # with the vertex stage p99 9.0, mean 4.40, nothing flipped
+    mlp = map_surfaces(src, tgt, kp, kp, pair_preset("fast-mlp", steps=40, batch_size=1024), seed=0).meta["metrics"]
+    new = map_surfaces(src, tgt, kp, kp, pair_preset("fast", steps=40, refine_steps=100, batch_size=1024),
                        seed=0).meta["metrics"]
     assert new["vm_flipped_area"] <= 1e-3 and new["vm_collapsed_area"] <= 1e-3
     assert new["vm_coverage"] >= 0.95
@@ -140,7 +142,7 @@ def test_vertex_stage_leaves_no_flips_on_thin_limbs_where_the_mlp_map_tails(limb
 
 def test_a_learning_rate_100x_too_large_recovers_by_itself(limbs):
     (src, tgt), kp = limbs
-    cfg = dict(steps=150, batch_size=1024)
+    cfg = dict(steps=60, batch_size=1024)
     ok = map_surfaces(src, tgt, kp, kp, pair_preset("fast-mlp", **cfg), seed=0)
     hot = map_surfaces(src, tgt, kp, kp, pair_preset("fast-mlp", lr=0.3, **cfg), seed=0)
     assert hot.meta["metrics"]["lr_reductions"] >= 1

@@ -77,7 +77,7 @@ class StepGuard:
     """Undo a step that made the loss non-finite or explode, and halve the step size.
 
     Call ``accept(loss, step)`` with the loss at the current parameters before backward: if the
-    loss is finite and at most ``factor`` × the median of the last ``window`` accepted losses,
+    loss is finite and at most ``factor`` × the lowest of the last ``window`` accepted losses,
     the current parameters and optimiser state are remembered as the last good state and it
     returns True. Otherwise the last good state is restored, ``lr_scale`` is halved, the event is
     recorded in ``events`` and it returns False (skip this step; multiply the learning rate by
@@ -122,8 +122,10 @@ class StepGuard:
             self._snapshot()
             self._good.append(value)
             return True
-        ref = sorted(self._good[-self.window:])[len(self._good[-self.window:]) // 2]
-        if finite and (len(self._good) < 3 or value <= self.factor * max(ref, 1e-12)):
+        # the lowest of the recent accepted losses: against their median, steps that each made things
+        # a little worse were accepted one after the other (a 100x learning rate ratcheted up that way)
+        ref = min(self._good[-self.window:])
+        if finite and value <= self.factor * max(ref, 1e-12):
             self._snapshot()
             self._good.append(value)
             return True
@@ -131,7 +133,7 @@ class StepGuard:
         self.lr_scale *= 0.5
         self.reductions += 1
         self.events.append({"step": step, "event": "undone", "loss": value if finite else str(value),
-                            "median": ref, "lr_scale": self.lr_scale})
+                            "reference": ref, "lr_scale": self.lr_scale})
         if self.reductions >= self.max_reductions:
             self.stopped = True
             self.events.append({"step": step, "event": f"stopped: step size halved {self.reductions} times"})
