@@ -101,7 +101,7 @@ def test_two_shapes_match_the_pairwise_map(shapes):
     maps, kp = shapes["maps"], shapes["kp"]
     col = map_collection([maps[0], maps[2]], [kp, kp], shapes["cfg"], baseline="none", samples=20000,
                          cycle_points=100)
-    pair = map_surfaces(maps[0], maps[2], kp, kp, pair_preset("fast", steps=STEPS, batch_size=1024, network=SMALL))
+    pair = map_surfaces(maps[0], maps[2], kp, kp, pair_preset("fast-mlp", steps=STEPS, batch_size=1024, network=SMALL))
     ours, theirs = col.meta["metrics"]["pairs"]["0->1"], pair.meta["metrics"]
     assert ours["d_iso_median"] == pytest.approx(theirs["d_iso_median"], abs=0.05)
     assert ours["d_iso_mean"] == pytest.approx(theirs["d_iso_mean"], abs=0.15)

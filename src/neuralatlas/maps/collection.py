@@ -719,12 +719,13 @@ def map_collection(maps: Sequence[NeuralSurfaceMap], keypoints: Optional[Sequenc
     names = list(names) if names is not None else [
         Path((m.surface.meta.get("provenance") or {}).get("input", f"shape{i}")).stem for i, m in enumerate(maps)]
     meta = {"names": names, "config": asdict(cfg), "seed": seed, "warnings": warnings, "history": info["history"],
+            "events": info.get("events", []),
             "rotations": info["rotations"],
             "keypoints": {"constraints": int(P[0].shape[0]), "landmarks": int(n_l)}}
     col = SurfaceCollection(maps, g, P, C, meta, config=cfg)
     t0 = time.perf_counter()
     metrics = evaluate_collection(col, keypoints, heldout=heldout, samples=samples, cycle_points=cycle_points)
-    metrics.update({"seconds": info["seconds"], "iterations": info["iterations"],
+    metrics.update({"seconds": info["seconds"], "iterations": info["iterations"], "lr_reductions": info["lr_reductions"],
                     "shapes_per_step": info["shapes_per_step"], "pairs_per_step": info["pairs_per_step"],
                     "seconds_per_step": round(info["seconds"] / max(info["iterations"], 1), 5),
                     "eval_seconds": round(time.perf_counter() - t0, 3)})

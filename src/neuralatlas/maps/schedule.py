@@ -77,9 +77,11 @@ class StepGuard:
     """Undo a step that made the loss non-finite or explode, and halve the step size.
 
     Call ``accept(loss, step)`` with the loss at the current parameters before backward: if the
-    loss is finite and at most ``factor`` × the lowest of the last ``window`` accepted losses,
-    the current parameters and optimiser state are remembered as the last good state and it
-    returns True. Otherwise the last good state is restored, ``lr_scale`` is halved, the event is
+    loss is finite and at most ``factor`` × the lowest of the last ``window`` accepted losses
+    (``warmup_factor`` for the first ``warmup`` steps: Adam's first step raised the loss 17-fold
+    on a normal map), the current parameters and optimiser state are remembered and it returns
+    True. Otherwise the state with the lowest accepted loss is restored, ``lr_scale`` is halved,
+    the event is
     recorded in ``events`` and it returns False (skip this step; multiply the learning rate by
     ``lr_scale``). ``after_backward(step)`` zeroes non-finite gradients (counted as an event).
     Raises :class:`~neuralatlas.errors.NeuralAtlasError` only when the very first loss is
@@ -89,10 +91,12 @@ class StepGuard:
     """
 
     def __init__(self, params, opt: torch.optim.Optimizer, *, factor: float = 10.0, window: int = 50,
-                 max_reductions: int = 30):
+                 max_reductions: int = 30, warmup: int = 10, warmup_factor: float = 100.0):
         self.params = [p for p in params]
         self.opt = opt
         self.factor, self.window, self.max_reductions = float(factor), int(window), int(max_reductions)
+        self.warmup, self.warmup_factor = int(warmup), float(warmup_factor)
+        self._best = None
         self.lr_scale = 1.0
         self.reductions = 0
         self.stopped = False
@@ -106,10 +110,11 @@ class StepGuard:
         self._state = ([p.detach().clone() for p in self.params], copy.deepcopy(self.opt.state_dict()))
 
     def _restore(self):
+        state = self._best[1] if self._best is not None else self._state
         with torch.no_grad():
-            for p, v in zip(self.params, self._state[0]):
+            for p, v in zip(self.params, state[0]):
                 p.copy_(v)
-        self.opt.load_state_dict(self._state[1])
+        self.opt.load_state_dict(state[1])
 
     def accept(self, loss: torch.Tensor, step: int) -> bool:
         from ..errors import NeuralAtlasError
@@ -125,9 +130,12 @@ class StepGuard:
         # the lowest of the recent accepted losses: against their median, steps that each made things
         # a little worse were accepted one after the other (a 100x learning rate ratcheted up that way)
         ref = min(self._good[-self.window:])
-        if finite and value <= self.factor * max(ref, 1e-12):
+        factor = self.warmup_factor if len(self._good) < self.warmup else self.factor
+        if finite and value <= factor * max(ref, 1e-12):
             self._snapshot()
             self._good.append(value)
+            if self._best is None or value <= self._best[0]:
+                self._best = (value, self._state)
             return True
         self._restore()
         self.lr_scale *= 0.5
