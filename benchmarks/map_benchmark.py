@@ -242,7 +242,7 @@ def _picture(npz: Path, png: Path, title: str) -> None:
 
     z = np.load(npz)
     V, F, d = z["V"], z["F"], np.where(np.isfinite(z["sd"]), z["sd"], 1e6)
-    fig = plt.figure(figsize=(10, 4.6))
+    fig = plt.figure(figsize=(12, 5.5))
     norm = LogNorm(vmin=4.0, vmax=max(40.0, float(np.quantile(d, 0.999))))
     cmap = plt.get_cmap("magma_r")
     ax0 = None
@@ -252,8 +252,9 @@ def _picture(npz: Path, png: Path, title: str) -> None:
         pc = ax.plot_trisurf(V[:, 0], V[:, 1], V[:, 2], triangles=F, linewidth=0, antialiased=False, shade=False)
         pc.set_facecolor(cmap(norm(d)))
         ax.view_init(elev=elev, azim=azim)
-        lim = np.abs(V).max()
-        ax.set_xlim(-lim, lim); ax.set_ylim(-lim, lim); ax.set_zlim(-lim, lim)
+        lo, hi = V.min(0), V.max(0)
+        ax.set_xlim(lo[0], hi[0]); ax.set_ylim(lo[1], hi[1]); ax.set_zlim(lo[2], hi[2])
+        ax.set_box_aspect(hi - lo)
         ax.set_axis_off()
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=fig.axes, shrink=0.7, label="symmetric Dirichlet per source face (4 = isometry)")

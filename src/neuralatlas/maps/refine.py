@@ -137,7 +137,8 @@ def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budg
     # per-vertex scale: the smallest altitude of the image triangles (in Ω_T) around the vertex
     Qn = Q0.numpy()
     t = Qn[ss.F]
-    area2 = np.abs(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
+    e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    area2 = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
     longest = np.max(np.linalg.norm(t[:, [1, 2, 0]] - t, axis=2), axis=1)
     alt = area2 / np.maximum(longest, 1e-300)
     alt = np.maximum(alt, 1e-3 * np.median(alt))
