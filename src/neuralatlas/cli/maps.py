@@ -81,10 +81,24 @@ def _map_text(d: dict) -> str:
         kp = r.get("keypoint_error_rel")
         return (f"  {name:8s} {r['d_iso_median']:10.3f} {r['d_iso_mean']:10.3f} {r['d_conf_median']:10.3f} "
                 f"{100 * r['flipped_fraction']:8.3f}% {'-' if kp is None else f'{kp:.2e}':>10s} {r['coverage']:8.3f}")
-    return "\n".join([f"mapped {d['output']} in {d['seconds']:.1f} s ({d['iterations']} iterations)",
-                      f"  {'':8s} {'Diso med':>10s} {'Diso mean':>10s} {'Dconf med':>10s} {'flipped':>9s} "
-                      f"{'kp err':>10s} {'coverage':>8s}", row("ours", d), row("proxy", d["proxy"])]
-                     + [f"  cleaning  {c}" for c in d.get("cleaning", [])])
+
+    def vrow(name, r):
+        if r.get("vm_sd_mean") is None:
+            return f"  {name:8s} (not measured)"
+        return (f"  {name:8s} {r['vm_sd_median']:10.3f} {r['vm_sd_mean']:10.3f} {r['vm_sd_p99']:10.1f} "
+                f"{100 * r['vm_flipped_area']:8.3f}% {100 * r['vm_collapsed_area']:9.3f}% {r['vm_coverage']:8.3f}")
+
+    lines = [f"mapped {d['output']} in {d['seconds']:.1f} s ({d['iterations']} iterations)",
+             "  samples through the map:",
+             f"  {'':8s} {'Diso med':>10s} {'Diso mean':>10s} {'Dconf med':>10s} {'flipped':>9s} "
+             f"{'kp err':>10s} {'coverage':>8s}", row("ours", d), row("proxy", d["proxy"])]
+    if d.get("vm_sd_mean") is not None:  # the inter-surface metric of the vertex map (unit-area shapes)
+        lines += ["  vertex map (source triangles onto their vertices' images, unit area):",
+                  f"  {'':8s} {'SD med':>10s} {'SD mean':>10s} {'SD p99':>10s} {'flipped':>9s} {'collapsed':>10s} "
+                  f"{'coverage':>8s}", vrow("ours", d), vrow("proxy", d["proxy"])]
+    if d.get("lr_reductions"):
+        lines.append(f"  guard     {d['lr_reductions']} step(s) undone, step size halved each time")
+    return "\n".join(lines + [f"  cleaning  {c}" for c in d.get("cleaning", [])])
 
 
 # ----------------------------------------------------------------------------

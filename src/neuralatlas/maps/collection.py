@@ -426,7 +426,7 @@ def optimize_collection(maps: Sequence[NeuralSurfaceMap], P: Sequence[np.ndarray
 
     ``P``: k arrays (K, 2) of constraint pre-images (the first ``n_landmarks`` are cut
     landmarks, fixed on the circle in the common domain). Returns (g, C (K, 2), info).
-    ``callback(step, g)`` is called after every step.
+    ``callback(step, g, loss=float)`` is called after every step.
     """
     cfg = config or CollectionConfig()
     pc = cfg.pair
@@ -517,7 +517,7 @@ def optimize_collection(maps: Sequence[NeuralSurfaceMap], P: Sequence[np.ndarray
                             "distortion": float(D.detach()), "keypoints": float(C.detach()),
                             "boundary": float(B.detach()), **({"seam": float(Sg.detach())} if seam else {})})
         if callback is not None:
-            callback(step, g)
+            callback(step, g, loss=float(loss.detach()))
     C_np = torch.cat([fixed, free]).detach().double().numpy()
     return g, C_np, {"iterations": step, "seconds": round(time.perf_counter() - t0, 3), "history": history,
                      "rotations": [r.tolist() for r in R], "shapes_per_step": s,

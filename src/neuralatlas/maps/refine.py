@@ -226,7 +226,7 @@ def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budg
         if callback is not None:
             with torch.no_grad():
                 H.dQ.copy_((z * scale).float())
-            callback(step, H)
+            callback(step, H, loss=float(loss.detach()))
     with torch.no_grad():
         H.dQ.copy_((z * scale).float())
     return H, {"iterations": step, "seconds": round(time.perf_counter() - t0, 3), "history": history,

@@ -282,7 +282,7 @@ def optimize_pair(src, tgt, P: np.ndarray, Q: np.ndarray, config: Optional[PairC
                             "distortion": float(D.mean().detach()), "keypoints": float(C.detach()),
                             "boundary": float(B.detach()), **({"seam": float(Sg.detach())} if seam else {})})
         if callback is not None:
-            callback(step, H)
+            callback(step, H, loss=float(loss.detach()))
     events, reductions, iterations = list(guard.events), guard.reductions, step
     if refine:
         from .refine import refine_vertex_map
@@ -290,7 +290,7 @@ def optimize_pair(src, tgt, P: np.ndarray, Q: np.ndarray, config: Optional[PairC
         steps_b = cfg.refine_steps if cfg.refine_steps is not None else cfg.steps
         H, rinfo = refine_vertex_map(H, src, tgt, P, Q, cfg, budget_s=max(cfg.budget_s - (time.perf_counter() - t0), 0.0),
                                      steps=steps_b, elapsed_s=time.perf_counter() - t0,
-                                     callback=None if callback is None else (lambda k, m: callback(iterations + k, m)))
+                                     callback=None if callback is None else (lambda k, m, **kw: callback(iterations + k, m, **kw)))
         history += [{**h, "step": iterations + h["step"]} for h in rinfo["history"]]
         events += [{**e, "stage": "vertices"} for e in rinfo["events"]]
         reductions += rinfo["lr_reductions"]
