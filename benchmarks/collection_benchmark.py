@@ -31,7 +31,6 @@ writes collection.json, collection.md and collection_<name>.png.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import tempfile
 import time

@@ -20,9 +20,7 @@ Timings depend on the machine's load: the load average is recorded with every ce
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path

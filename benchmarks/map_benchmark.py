@@ -140,12 +140,11 @@ def _commit() -> str:
 
 def run_cell(pair: str, method: str, budget: float, fit_budget: float) -> dict:
     import numpy as np
-    import torch
 
     from neuralatlas.io.keypoints import read_keypoints
     from neuralatlas.maps.pair import map_surfaces
     from neuralatlas.maps.planar import PlanarMapConfig, ResidualPlanarMap
-    from neuralatlas.maps.surface_to_surface import (CompositeMap, evaluate_pair, pair_preset, source_vertex_images)
+    from neuralatlas.maps.surface_to_surface import (CompositeMap, pair_preset, source_vertex_images)
     from neuralatlas.metrics import face_symmetric_dirichlet
 
     load0 = os.getloadavg()

@@ -44,7 +44,6 @@ def main() -> None:
     torch.set_num_threads(1)
     load0 = [round(x, 2) for x in os.getloadavg()]
     import neuralatlas as na
-    from neuralatlas.demo import deformed_copy
     from neuralatlas.export import bake_texture_transfer, sample_image, source_layout
     from neuralatlas.export.bake import pair_lookup
     from neuralatlas.geometry.io import read_mesh

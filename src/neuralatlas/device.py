@@ -6,7 +6,7 @@ device(type='cpu')
 """
 from __future__ import annotations
 
-from typing import Optional, Union
+from typing import Union
 
 import torch
 

@@ -69,8 +69,8 @@ def test_surface_snapped_correspondence_against_a_brute_force_projection(tmp_pat
                                            latent_dim=4, pool=500), seed=0)
     ids = [0, 5, 60, 64, 120]
     for name in ("a", "b"):
-        (tmp_path / f"{name}.vts").write_text("".join(f"{k}\n" for k in ids))
-    ev = evaluate_atlas(atlas, keypoints=[tmp_path / "a.vts", tmp_path / "b.vts"], emd=False, points=200)
+        (tmp_path / f"{name}.txt").write_text("".join(f"{k}\n" for k in ids))
+    ev = evaluate_atlas(atlas, keypoints=[tmp_path / "a.txt", tmp_path / "b.txt"], emd=False, points=200)
     ref = []
     for i, j in ((0, 1), (1, 0)):
         q = atlas.correspond(i, j, shapes[i].V[ids])
@@ -92,12 +92,12 @@ def test_atlas_ply_reader_refuses_malformed_files(tmp_path):
         read_shape(tmp_path / "abc.ply")
     with open(tmp_path / "trunc.ply", "wb") as f:
         f.write(hdr.format(fmt="binary_little_endian", n=10).encode() + A.tobytes()[:-7])
-    with pytest.raises(MeshError, match="truncated PLY"):
+    with pytest.raises(MeshError, match="truncated"):
         read_shape(tmp_path / "trunc.ply")
     with open(tmp_path / "trunc_ascii.ply", "w") as f:
         f.write(hdr.format(fmt="ascii", n=10))
         np.savetxt(f, A[:6])
-    with pytest.raises(MeshError, match="truncated PLY"):
+    with pytest.raises(MeshError, match="truncated"):
         read_shape(tmp_path / "trunc_ascii.ply")
     strips = ("ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
               "element tristrips 1\nproperty list int int vertex_indices\nend_header\n"

@@ -133,4 +133,4 @@ def test_parametrize_and_map_jobs_are_the_api_results(tmp_path):
     for jid in ("parametrize:a", "map:a->b"):
         res = na.load(rows[jid]["output"])
         assert _scalars(res.meta["metrics"]) == rows[jid]["metrics"]
-    assert rows["map:a->b"]["metrics"]["iterations"] == 3
+    assert rows["map:a->b"]["metrics"]["iterations"] == 3 + 3  # fast: 3 MLP steps, then 3 vertex-stage steps

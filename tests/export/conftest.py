@@ -1,6 +1,8 @@
 """Tiny results of every kind, made once per test module run (a few seconds in all)."""
 import numpy as np
 import pytest
+
+from bake_paint import paint  # noqa: F401  (re-exported for the tests)
 import torch
 
 import neuralatlas as na
@@ -13,11 +15,6 @@ def _one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(old)
-
-
-def paint(X: np.ndarray) -> np.ndarray:
-    """A smooth colour field of 3D points (N, 3) → (N, 3) in [0.1, 0.9] (the known answer of the bakes)."""
-    return 0.5 + 0.4 * np.sin(np.c_[2.0 * X[:, 0] + 0.3, 2.5 * X[:, 1] + 1.0, 1.8 * X[:, 2] - 0.5])
 
 
 @pytest.fixture(scope="session")

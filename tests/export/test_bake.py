@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import paint
+from bake_paint import paint
 from neuralatlas.errors import NeuralAtlasError
 from neuralatlas.export import bake_texture_transfer, sample_image, source_layout
 from neuralatlas.maps.pair import SurfacePair

@@ -1,7 +1,6 @@
 """Meshes with UVs out of every result: round trips through trimesh of OBJ (+MTL/PNG), GLB and PLY."""
 import numpy as np
 import pytest
-import torch
 
 from neuralatlas.errors import NeuralAtlasError
 from neuralatlas.export import (TexturedMesh, checker_texture, export_result, fit_unit_square, split_corners,
@@ -156,7 +155,7 @@ def test_pair_export_bakes_and_unknown_suffixes_are_user_errors(multichart_spher
 
 def test_a_textured_input_keeps_its_look_in_the_new_uvs(multichart_sphere, tmp_path):
     """prepare on a textured mesh: the disk UVs come with the input's texture re-baked into them."""
-    from conftest import paint
+    from bake_paint import paint
     from neuralatlas.export import sample_image
 
     surf = multichart_sphere["surface"]

@@ -1,5 +1,4 @@
 """Bit-reproducible ``steps=`` runs of ``implicit`` (and ``prune``): twice on the CPU, every saved array equal."""
-import numpy as np
 
 from _fixtures import tiny_config, write_two_chart_obj
 

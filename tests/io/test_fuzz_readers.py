@@ -131,7 +131,7 @@ def ply_files(draw):
         props = [("float", k) for k in ("x", "y", "z", "nx", "ny", "nz")]
     faces = draw(st.sampled_from([None, "face", "tristrips"]))
     nf = draw(st.integers(0, 4))
-    head = [f"ply", f"format {fmt} 1.0", f"element vertex {nv}"] + [f"property {t} {k}" for t, k in props]
+    head = ["ply", f"format {fmt} 1.0", f"element vertex {nv}"] + [f"property {t} {k}" for t, k in props]
     if faces:
         head += [f"element {faces} {nf}", "property list uchar int vertex_indices"]
     head.append("end_header")

@@ -8,7 +8,7 @@ from neuralatlas.viz.sections import SECTION_WRITERS
 
 
 def test_every_loadable_kind_has_an_importable_section_writer():
-    kinds = set(re.findall(r'kind == "(\w+)"', inspect.getsource(neuralatlas.load)))
+    kinds = set(re.findall(r'kind == "(\w+)"', inspect.getsource(neuralatlas._load)))
     assert len(kinds) >= 7
     assert kinds <= set(SECTION_WRITERS), f"no report sections for {sorted(kinds - set(SECTION_WRITERS))}"
     for kind, target in SECTION_WRITERS.items():

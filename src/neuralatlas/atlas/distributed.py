@@ -194,7 +194,8 @@ def fit_atlas_distributed(shapes: Sequence[Shape], config: Optional[AtlasConfig]
     box = [stop]
     dist.broadcast_object_list(box, 0, group=group)
     train = {"steps": step, "seconds": round(seconds, 3), "stop_reason": box[0], "skipped_steps": skipped,
-             "seed": seed, "seconds_per_step": round(seconds / max(step, 1), 5),
+             "seed": seed, "seconds_per_step": round(seconds / max(step, 1), 5), "device": str(dev),
+             "deterministic": False,  # DDP's reduction order is not fixed across world sizes
              "distributed": {"world_size": world, "backend": dist.get_backend(group),
                              "shards": [shard(len(shapes), world, r) for r in range(world)]}}
     return SurfaceAtlas(model.cpu(), asdict(config), list(shapes), history=history, train=train, command=command)

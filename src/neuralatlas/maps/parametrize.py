@@ -263,11 +263,13 @@ def parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = Non
     from ..seeding import reproducible
 
     with reproducible(seed):
-        return _parametrize(phi, config, seed=seed, slim_iterations=slim_iterations, progress=progress)
+        return _parametrize(phi, config, seed=seed, slim_iterations=slim_iterations, progress=progress,
+                            callback=callback)
 
 
 def _parametrize(phi: NeuralSurfaceMap, config: Optional[ParametrizeConfig] = None, *, seed: int = 0,
-                slim_iterations: int = 100, progress: bool = False) -> NeuralParameterization:
+                 slim_iterations: int = 100, progress: bool = False,
+                 callback: Optional[Callable[[int, float], None]] = None) -> NeuralParameterization:
     cfg = config or ParametrizeConfig()
     surf = phi.surface
     if surf is None:
