@@ -115,16 +115,23 @@ def add_surface_map_pair_sections(rep: Report, pair, *, name: Optional[str] = No
                       caption="left: the target's texture baked into the source's UV layout; middle: the old "
                               "per-vertex lookup (streaks where a triangle's corners map into different texture "
                               "charts); right: the target")
-        rep.add_mesh(f"3D view: {sname} wearing {tname}'s texture (baked)", ss.from_input_coordinates(baked.V),
-                     baked.F, uv=baked.UV, texture=baked.texture, points=kp_s,
-                     caption="the target's texture baked through the map into the source's UV layout: every texel "
-                             "reads the target face it maps to with that face's own UVs; red: keypoints")
+        from .scene import side_by_side
+
+        # source (baked) and target in one scene: one camera, so the two turn together
+        V2, F2, rgb2, (sh_s, sh_t) = side_by_side([
+            {"V": ss.from_input_coordinates(baked.V), "F": baked.F, "uv": baked.UV, "texture": baked.texture},
+            {"V": tex[0], "F": tex[1], "uv": tex[2], "texture": tex[3]}])
+        marks = [k + sh for k, sh in ((kp_s, sh_s), (kp_t, sh_t)) if k is not None]
+        rep.add_mesh(f"3D view: {sname} wearing {tname}'s texture (baked, left) beside {tname} (right)", V2, F2,
+                     rgb=rgb2, points=np.concatenate(marks) if marks else None,
+                     caption="one scene, so one camera for both: the target's texture baked through the map into "
+                             "the source's UV layout (every texel reads the target face it maps to with that face's "
+                             "own UVs), and the target with its own texture; red: keypoints")
         uv_s = np.einsum("nk,nkd->nd", bary, ts.FUV[faces])  # the target's texture coordinates, per source vertex
         rep.add_mesh(f"3D view: {sname} wearing {tname}'s texture (per-vertex lookup)", ss.V, ss.F, uv=uv_s,
                      texture=tex[3], points=kp_s,
                      caption="the old transfer for comparison: the target's uv looked up per source vertex and "
                              "interpolated, which streaks wherever a triangle's corners land in different charts")
-        rep.add_mesh(f"3D view: {tname} (target)", tex[0], tex[1], uv=tex[2], texture=tex[3], points=kp_t)
     else:
         disk = (np.array([-1.0, -1.0]), 2.0)
         _checker_view(rep, f"3D view: {sname} wearing the target's checkerboard", ss.V, ss.F, q, frame=disk,

@@ -222,6 +222,45 @@ def _scene_zip(V: np.ndarray, F: np.ndarray, *, scalars: np.ndarray | None, uv: 
     return buf.getvalue(), info
 
 
+def side_by_side(parts: list[dict], *, gap: float = 0.25, min_faces: int = 20_000
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
+    """Several meshes as one, left to right along x, coloured per vertex: one 3D view, so one camera.
+
+    ``parts``: dicts with ``V`` (N, 3), ``F`` (M, 3) and either ``uv`` (N, 2) in [0, 1] with ``texture``
+    (H, W, 3|4) uint8, or ``rgb`` (N, 3) uint8. A textured part is subdivided until it has at least
+    ``min_faces`` faces and its texture sampled into vertex colours (what the offline viewer frames
+    reliably). Each part is centred on its bounding box and moved along x; the gap between two parts
+    is ``gap`` × the widest part.
+
+    Returns V (#V, 3), F (#F, 3), rgb (#V, 3) uint8 and the translation (3,) of each part, to move
+    that part's markers (keypoints) with it.
+    """
+    meshes = []
+    for part in parts:
+        V, F = np.asarray(part["V"], dtype=np.float64), np.asarray(part["F"], dtype=np.int64)
+        if part.get("rgb") is not None:
+            rgb = np.asarray(part["rgb"], dtype=np.uint8)
+        else:
+            uv = np.asarray(part["uv"], dtype=np.float64)
+            while len(F) < min_faces:
+                V, F, uv = _midpoint_subdivide(V, F, uv)
+            rgb = _sample_texture(part["texture"], uv)
+        meshes.append((V, F, rgb))
+    width = max(float(np.ptp(V[:, 0])) for V, _, _ in meshes) or 1.0
+    out_V, out_F, out_rgb, shifts, x, base = [], [], [], [], 0.0, 0
+    for V, F, rgb in meshes:
+        lo, hi = V.min(0), V.max(0)
+        shift = -(lo + hi) / 2
+        shift[0] += x + (hi[0] - lo[0]) / 2
+        x += (hi[0] - lo[0]) + gap * width
+        out_V.append(V + shift)
+        out_F.append(F + base)
+        out_rgb.append(rgb)
+        shifts.append(shift)
+        base += len(V)
+    return np.concatenate(out_V), np.concatenate(out_F), np.concatenate(out_rgb), shifts
+
+
 def _have_vtkjs() -> bool:
     try:
         import trame_vtk.modules.vtk.serializers  # noqa: F401
