@@ -69,10 +69,9 @@ def test_describe_every_kind(files, kind, monkeypatch):
     assert doc["arrays"] and all({"name", "shape", "dtype", "description"} <= set(a) for a in doc["arrays"])
     text = format_description(doc)
     assert text.splitlines()[0].endswith(f"neuralatlas {kind} (format version 1)")
-    if kind in ("prepared_surface", "neural_surface_map", "surface_map_pair", "surface_collection", "surface_atlas"):
-        assert doc["neuralatlas_version"] == "0.1.0" and "made by    neuralatlas 0.1.0" in text
-    else:  # these writers do not record the version (yet): said so, not guessed
-        assert doc["neuralatlas_version"] is None and "made by    not recorded" in text
+    # every file records the version and time it was written (the writer's stamp)
+    assert doc["neuralatlas_version"] == "0.1.0" and "made by    neuralatlas 0.1.0" in text
+    assert doc["created"] and f"created    {doc['created']}" in text
     if kind in ("neural_surface_map", "surface_map_pair", "surface_atlas"):
         assert doc["command"].startswith("neuralatlas ") and doc["command"] in text
     if kind in ("neural_parameterization", "surface_map_pair", "surface_collection", "surface_atlas", "implicit_surface"):

@@ -214,3 +214,20 @@ def _npy_bytes(a):
     buf = io.BytesIO()
     np.save(buf, a, allow_pickle=True)
     return buf.getvalue()
+
+
+def test_every_file_records_when_and_by_what_it_was_written(tmp_path):
+    import datetime as dt
+
+    from neuralatlas import __version__
+    from neuralatlas.export.describe import describe
+
+    before = dt.datetime.now(dt.timezone.utc).replace(microsecond=0)
+    # a caller's stale stamp (a re-saved file) is replaced by the new one
+    p = write_npz(tmp_path / "w.npz", kind="pair", version=1, arrays={"a": np.zeros(2)}, descriptions={"a": "x"},
+                  meta={"written": {"at": "1999-01-01T00:00:00+00:00", "by": "neuralatlas 0.0.1"}})
+    _, m = read_npz(p)
+    at = dt.datetime.fromisoformat(m["written"]["at"])
+    assert before <= at <= dt.datetime.now(dt.timezone.utc) and m["written"]["by"] == f"neuralatlas {__version__}"
+    doc = describe(p)  # a kind without provenance of its own: info shows the stamp, not "not recorded"
+    assert doc["created"] == m["written"]["at"] and doc["neuralatlas_version"] == __version__

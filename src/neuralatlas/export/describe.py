@@ -140,6 +140,7 @@ def describe(path: str | Path) -> dict:
     meta, headers = _read(path)
     kind = meta.get("kind")
     prov = _provenance(meta)
+    written = meta.get("written") if isinstance(meta.get("written"), dict) else {}
     arrays = []
     for name, spec in (meta.get("arrays") or {}).items():
         shape, dtype = headers.get(name, (spec.get("shape"), spec.get("dtype")))
@@ -150,8 +151,9 @@ def describe(path: str | Path) -> dict:
         "path": str(path), "kind": kind, "format_version": meta.get("version"),
         "what": KINDS.get(kind, f"a neuralatlas {kind!r} file"),
         "command": _first(meta.get("command"), prov.get("command"), (meta.get("provenance") or {}).get("command")),
-        "neuralatlas_version": _first(prov.get("tool_version"), prov.get("neuralatlas")),
-        "created": prov.get("created"),
+        "neuralatlas_version": _first(prov.get("tool_version"), prov.get("neuralatlas"),
+                                      str(written.get("by") or "").removeprefix("neuralatlas ") or None),
+        "created": _first(prov.get("created"), written.get("at")),
         "config": _config(meta), "metrics": _metrics(meta), "provenance": prov,
         "history_steps": len(meta["history"]) if isinstance(meta.get("history"), list) else None,
         "arrays": arrays,

@@ -7,6 +7,8 @@ A file holds named numpy arrays plus one JSON document under the key
 * ``kind``: what the file is (``"prepared_surface"``, ...)
 * ``version``: the kind's format version (an integer)
 * ``arrays``: for every array, its shape, dtype and a one-line description
+* ``written``: when and by which neuralatlas version the file was written
+  (``{"at": ISO 8601 UTC, "by": "neuralatlas X.Y.Z"}``; absent in files of older versions)
 
 so a file can be understood with nothing but numpy and a JSON reader::
 
@@ -77,13 +79,22 @@ def write_npz(path: str | Path, *, kind: str, version: int, arrays: Mapping[str,
         if name not in descriptions:
             raise KeyError(f"array {name!r} has no description")
         described[name] = {"shape": list(a.shape), "dtype": str(a.dtype), "description": descriptions[name]}
-    doc = {"format": MAGIC, "kind": kind, "version": int(version), "arrays": described, **meta}
+    doc = {"format": MAGIC, "kind": kind, "version": int(version), "arrays": described, **meta,
+           "written": _written_stamp()}
     payload = {k: np.asarray(v) for k, v in arrays.items()}
     payload["__meta__"] = np.frombuffer(json.dumps(doc, indent=1, default=_json_default).encode(), dtype=np.uint8)
     with atomic_path(path, suffix=".npz") as tmp:
         with open(tmp, "wb") as f:
             np.savez_compressed(f, **payload)
     return path
+
+
+def _written_stamp() -> dict:
+    import datetime as _dt
+
+    from .. import __version__
+
+    return {"at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "by": f"neuralatlas {__version__}"}
 
 
 def _json_default(o):
