@@ -6,13 +6,16 @@
 Pairs (both shapes cut through the ``cut`` keypoints, the ``constraints`` are interior
 keypoint constraints, every other keypoint is held out and only measured):
 
-* ``cow_spot``: cow → spot, keypoints picked once by geometry (benchmarks/data/cow.vts,
-  spot.vts, rows: front-left, front-right, back-left, back-right leg tip, muzzle, between the
-  horns, and three held-out points: tail end, top of the back, belly); cut through muzzle →
-  horns → front-right → front-left → back-left → back-right (with fewer keypoints in the cut,
-  the cut paths passed the remaining ones on different sides of the two shapes);
-* ``ant``: ant_1 → ant_2 (SHREC'07); ``teddy``: teddy_1 → teddy_2 (SHREC'07, the rows of the
-  earlier benchmark).
+* ``cow_spot``: cow → spot, keypoints picked once by geometry (benchmarks/data/cow.txt,
+  spot.txt: vertex indices, rows: front-left, front-right, back-left, back-right leg tip, muzzle, between the
+  horns, and three held-out points: tail end, top of the back, belly); cut through the six
+  constraint rows in the order ``map`` picks by default (``--cut-order auto``);
+* ``ant``: ant_1 → ant_2 (SHREC'07): cut through the nine extremities (antenna tips, leg tips,
+  abdomen tip) in the ``auto`` order, head and thorax as interior constraints, the ten others
+  (antenna bases, leg roots, thorax) held out. Until 18 December 2026 the ant was cut through six
+  farthest-point keypoints with four more as interior constraints: three limbs then lay inside
+  the disk, compressed to slivers, and carried the whole tail (proxy mean 457, median 4.95);
+* ``teddy``: teddy_1 → teddy_2 (SHREC'07, the rows of the earlier benchmark, in their given order).
 
 Methods: ``proxy`` (H = R, no optimisation), ``paper`` (the paper's formulation),
 ``fast-mlp`` (the previous fast map: the MLP h alone), ``fast`` (MLP then vertex stage), each
@@ -48,12 +51,13 @@ CELLS = RESULTS / "map_cells.jsonl"
 CACHE = HERE / "cache"
 
 PAIRS = {
-    "cow_spot": dict(src=(MESHES / "cow.obj", HERE / "data" / "cow.vts"), tgt=(MESHES / "spot.obj", HERE / "data" / "spot.vts"),
-                     cut=[4, 5, 1, 0, 2, 3], constraints=[]),
+    "cow_spot": dict(src=(MESHES / "cow.obj", HERE / "data" / "cow.txt"), tgt=(MESHES / "spot.obj", HERE / "data" / "spot.txt"),
+                     cut=[0, 1, 2, 3, 4, 5], constraints=[], order="auto"),
+    # the nine extremities (antenna tips, six leg tips, abdomen tip) cut through, head and thorax as constraints
     "ant": dict(src=(SHREC / "ant_1.obj", SHREC / "ant_1.vts"), tgt=(SHREC / "ant_2.obj", SHREC / "ant_2.vts"),
-                cut=None, constraints=None),
+                cut=[0, 2, 4, 6, 8, 10, 12, 14, 20], constraints=[16, 18], order="auto"),
     "teddy": dict(src=(SHREC / "teddy_1.obj", SHREC / "teddy_1.vts"), tgt=(SHREC / "teddy_2.obj", SHREC / "teddy_2.vts"),
-                  cut=[22, 7, 12, 13, 9, 23], constraints=[0, 15, 16, 21]),
+                  cut=[22, 7, 12, 13, 9, 23], constraints=[0, 15, 16, 21], order="given"),
 }
 METHODS = ["proxy", "paper", "fast-mlp", "fast", "fast-180"]
 
@@ -62,33 +66,32 @@ def _rows(vts: Path) -> list[str]:
     return [l for l in vts.read_text().splitlines() if l.strip()]
 
 
-def _spread(vts: Path, k: int) -> list[int]:
-    """k keypoint rows by farthest-point sampling (Euclidean), starting at the highest."""
-    import numpy as np
-
-    X = np.array([[float(t) for t in l.split()[1:4]] for l in _rows(vts)])
-    out = [int(np.argmax(X[:, 1]))]
-    d = np.linalg.norm(X - X[out[0]], axis=1)
-    while len(out) < k:
-        out.append(int(np.argmax(d)))
-        d = np.minimum(d, np.linalg.norm(X - X[out[-1]], axis=1))
-    return out
-
-
 def pair_rows(name: str) -> tuple[list[int], list[int], list[int]]:
+    """The keypoint rows of a pair: cut (in the order the shapes are cut through), constraints, held out.
+
+    ``order="auto"``: the cut rows in the order ``neuralatlas map`` uses by default
+    (:func:`neuralatlas.preparation.common_cut_order`, the shortest chain on both shapes);
+    ``"given"``: the order written above.
+    """
     p = PAIRS[name]
     n = len(_rows(p["src"][1]))
-    if p["cut"] is None:  # ant: six spread keypoints cut through, four more as constraints
-        order = _spread(p["src"][1], 10)
-        cut, cons = order[:6], order[6:]
-    else:
-        cut, cons = p["cut"], p["constraints"]
+    cut, cons = list(p["cut"]), list(p["constraints"])
+    if p.get("order") == "auto":
+        from neuralatlas.geometry.io import read_mesh
+        from neuralatlas.io.keypoints import read_keypoints
+        from neuralatlas.preparation import common_cut_order
+
+        kps = [read_keypoints(p[side][1]).take(cut) for side in ("src", "tgt")]
+        order = common_cut_order([read_mesh(p[side][0]).V for side in ("src", "tgt")], kps)
+        cut = [cut[i] for i in order]
     held = [i for i in range(n) if i not in cut + cons]
     return cut, cons, held
 
 
 def _subset(vts: Path, rows: list[int], out: Path) -> Path:
+    """The given rows of a keypoint file, written to ``out`` with the input's suffix (``.vts`` or ``.txt``)."""
     lines = _rows(vts)
+    out = out.with_suffix(vts.suffix)
     out.write_text("\n".join(lines[i] for i in rows) + "\n")
     return out
 
@@ -105,7 +108,7 @@ def _fitted(name: str, fit_budget: float):
     tmp = Path(tempfile.mkdtemp())
     for side in ("src", "tgt"):
         obj, vts = PAIRS[name][side]
-        path = CACHE / f"{name}_{side}_{fit_budget:.0f}.npz"
+        path = CACHE / f"{name}_{side}_{fit_budget:.0f}_cut{'-'.join(map(str, cut))}.npz"
         if path.exists():
             m = NeuralSurfaceMap.load(path)
         else:

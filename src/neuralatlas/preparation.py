@@ -28,7 +28,7 @@ from .geometry.parameterize import BOUNDARY_SHAPES, boundary_is_injective, param
 from .geometry.topology import boundary_loops, euler_characteristic, topology_report
 from .prepared import PreparedSurface
 
-__all__ = ["prepare", "parameterization_metrics"]
+__all__ = ["prepare", "parameterization_metrics", "common_cut_order"]
 
 logger = logging.getLogger(__name__)
 
@@ -50,6 +50,37 @@ def parameterization_metrics(V: np.ndarray, F: np.ndarray, UV: np.ndarray) -> di
         "uv_sym_dirichlet_max": float(sd.max()),
         "uv_conformal_median": float(np.median(cd)),
     }
+
+
+def common_cut_order(vertices, keypoints) -> np.ndarray:
+    """The order in which to cut several shapes through their corresponding keypoints (K,).
+
+    ``vertices``: one (#V, 3) array per shape, the mesh as given; ``keypoints``: one
+    :class:`~neuralatlas.io.keypoints.Keypoints` of K rows per shape, row i the same point on every
+    shape (indices into the mesh as given, or points). The chain through the keypoints in the
+    returned order is the shortest on all shapes together (each shape's distances divided by its
+    bounding-box diagonal; :func:`~neuralatlas.geometry.cut.shortest_common_chain`), so consecutive
+    keypoints are neighbours (leg tip to the next leg tip) and the cut paths between them run the
+    same way on every shape. An order that jumps across the body lets the paths pass the other
+    keypoints on different sides of different shapes, and the disks then do not correspond.
+    """
+    from .geometry.cut import shortest_common_chain
+    from .io.keypoints import KeypointError
+
+    P, scales = [], []
+    for V, kp in zip(vertices, keypoints):
+        V = np.asarray(V, dtype=np.float64)
+        if kp.indices is not None:
+            if (kp.indices >= len(V)).any():
+                raise KeypointError(f"{kp.source}: vertex index {int(kp.indices.max())} out of range "
+                                    f"(the mesh has {len(V)} vertices)")
+            P.append(V[kp.indices])
+        else:
+            P.append(np.asarray(kp.points, dtype=np.float64))
+        scales.append(max(float(np.linalg.norm(V.max(0) - V.min(0))), 1e-300))
+    if len({len(p) for p in P}) != 1:
+        raise KeypointError("the shapes' cut keypoint files have different numbers of rows")
+    return shortest_common_chain(P, scales=scales)
 
 
 def _png_bytes(image: np.ndarray) -> bytes:

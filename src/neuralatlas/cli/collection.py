@@ -6,9 +6,9 @@ import time
 from pathlib import Path
 
 from .checks import MAX_STEPS, UsageError
-from .common import (ExportFile, InputFile, OutputDir, OutputTransaction, Progress, add_device_option,
-                     add_export_options, add_seed_option, count, export_into, map_for, positive, progress_enabled,
-                     report, resolve_device, warn)
+from .common import (ExportFile, InputFile, OutputDir, OutputTransaction, Progress, add_cut_order_option,
+                     add_device_option, add_export_options, add_seed_option, count, export_into, map_for,
+                     ordered_cuts, positive, progress_enabled, report, resolve_device, warn)
 
 __all__ = ["register", "cmd_collection", "is_collection", "shape_index"]
 
@@ -87,6 +87,7 @@ def cmd_collection(args: argparse.Namespace) -> int:
     cfg = collection_preset(args.preset, **over)
     t0 = time.perf_counter()
     notes: list[str] = []
+    cuts = ordered_cuts(args.shapes, cuts, args.cut_order, notes)
     maps = [map_for(p, c, args.fit_budget, args.seed, args.command_line, device=args.device, notes=notes)
             for p, c in zip(args.shapes, cuts)]
     names = [Path(p).name.split(".")[0] for p in args.shapes]
@@ -160,6 +161,7 @@ def register(sub, common: argparse.ArgumentParser) -> argparse.ArgumentParser:
                     help="one keypoint file per shape, same count and order on every shape")
     sc.add_argument("--cut-through", nargs="+", metavar="FILE",
                     help="ordered keypoints to cut closed shapes through, one file per shape (default: --keypoints)")
+    add_cut_order_option(sc)
     sc.add_argument("--heldout", nargs="+", metavar="FILE", help="keypoints only measured, one file per shape")
     sc.add_argument("--energy", choices=["iso", "conf"], default="iso")
     sc.add_argument("--preset", choices=["fast", "paper"], default="fast")

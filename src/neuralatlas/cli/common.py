@@ -25,7 +25,7 @@ from .transaction import OutputTransaction
 __all__ = ["EXIT_USER_ERROR", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "json_safe", "print_json", "report",
            "preview_path", "add_common_options", "add_device_option", "add_seed_option", "deprecated_alias",
            "resolve_device", "call_with_device", "progress_enabled", "Progress", "cleaning_notes", "warn",
-           "load_map", "load_or_prepare", "map_for", "CheckError", "UsageError", "count", "finite", "positive",
+           "load_map", "load_or_prepare", "map_for", "add_cut_order_option", "ordered_cuts", "CheckError", "UsageError", "count", "finite", "positive",
            "seed_type", "validate", "InputFile", "InputPath", "OutputFile", "OutputDir", "ExportFile", "Distinct",
            "OutputTransaction", "read_image", "MAX_STEPS", "MAX_SEED", "add_export_options", "export_into"]
 
@@ -289,6 +289,36 @@ def load_or_prepare(path: str, command_line: Optional[str], notes: Optional[list
     if notes is not None:
         notes.extend(cleaning_notes(surf))
     return surf
+
+
+def add_cut_order_option(parser: argparse.ArgumentParser) -> None:
+    """``--cut-order auto|given`` on the commands that cut several closed shapes through keypoints."""
+    parser.add_argument("--cut-order", choices=("auto", "given"), default="auto",
+                        help="order of the keypoints the closed shapes are cut through: auto (default) = the "
+                             "shortest chain on all shapes together, neighbouring keypoints joined; given = "
+                             "the files' row order")
+
+
+def ordered_cuts(paths, cuts, mode: str, notes: Optional[list] = None) -> list:
+    """The keypoints (one :class:`Keypoints` or None per shape) to cut each shape through, in one common order.
+
+    With ``mode="auto"`` and every shape a mesh file with a cut of the same K ≥ 3 rows, the rows are
+    put in the order of :func:`~neuralatlas.preparation.common_cut_order` (said in ``notes``);
+    otherwise (``given``, maps or prepared surfaces, which are cut already) the files' order is kept.
+    """
+    from ..geometry.io import read_mesh
+    from ..io.keypoints import Keypoints, read_keypoints
+    from ..preparation import common_cut_order
+
+    kps = [None if c is None else c if isinstance(c, Keypoints) else read_keypoints(c) for c in cuts]
+    if (mode != "auto" or any(k is None for k in kps) or any(str(p).endswith(".npz") for p in paths)
+            or len({len(k) for k in kps}) != 1 or len(kps[0]) < 3):
+        return kps
+    order = common_cut_order([read_mesh(p).V for p in paths], kps)
+    if notes is not None and order.tolist() != list(range(len(order))):
+        notes.append("cut through the keypoints in the order " + " ".join(str(i + 1) for i in order)
+                     + " (rows of the files; --cut-order given keeps theirs)")
+    return [k.take(order) for k in kps]
 
 
 def map_for(path: str, cut, fit_budget: float, seed: int, command_line: Optional[str], *, device: str = "cpu",

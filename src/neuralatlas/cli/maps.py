@@ -7,8 +7,8 @@ from pathlib import Path
 
 from .checks import MAX_STEPS, UsageError
 from .common import (Distinct, ExportFile, InputFile, InputPath, OutputDir, OutputFile, OutputTransaction, Progress,
-                     add_device_option, add_export_options, add_seed_option, count, deprecated_alias, export_into,
-                     map_for, positive, preview_path, print_json, progress_enabled, report, resolve_device, warn)
+                     add_cut_order_option, add_device_option, add_export_options, add_seed_option, count,
+                     deprecated_alias, export_into, map_for, ordered_cuts, positive, preview_path, print_json, progress_enabled, report, resolve_device, warn)
 
 __all__ = ["register", "cmd_map", "cmd_transfer", "transfer_with_pair"]
 
@@ -47,11 +47,12 @@ def cmd_map(args: argparse.Namespace) -> int:
                       **({"steps": args.steps} if args.steps is not None else {}),
                       **({"jacobians": args.jacobians} if args.jacobians else {}))
     notes: list[str] = []
-    src = map_for(args.src, args.cut_through_src or args.keypoints_src, args.fit_budget, args.seed,
-                  args.command_line, device=args.device, notes=notes)
+    cut_src, cut_tgt = args.cut_through_src or args.keypoints_src, args.cut_through_tgt or args.keypoints_tgt
+    if args.target is None:
+        cut_src, cut_tgt = ordered_cuts([args.src, args.tgt], [cut_src, cut_tgt], args.cut_order, notes)
+    src = map_for(args.src, cut_src, args.fit_budget, args.seed, args.command_line, device=args.device, notes=notes)
     tgt = (analytic_target(args.target) if args.target else
-           map_for(args.tgt, args.cut_through_tgt or args.keypoints_tgt, args.fit_budget, args.seed,
-                   args.command_line, device=args.device, notes=notes))
+           map_for(args.tgt, cut_tgt, args.fit_budget, args.seed, args.command_line, device=args.device, notes=notes))
     with Progress("map", enabled=progress_enabled(args), steps=args.steps, budget_s=args.budget) as bar:
         pair = map_surfaces(src, tgt, kps, kpt, cfg, seed=args.seed, heldout=held, callback=bar.step)
     pair.meta["command"] = args.command_line
@@ -231,6 +232,7 @@ def register(sub, common) -> None:
                     help="ordered keypoints to cut a closed target through (default: --keypoints-tgt)")
     deprecated_alias(sm, "--cut-src", "--cut-through-src", "cut_through_src")
     deprecated_alias(sm, "--cut-tgt", "--cut-through-tgt", "cut_through_tgt")
+    add_cut_order_option(sm)
     sm.add_argument("--heldout-src", metavar="FILE", help="keypoints used only to measure the error")
     sm.add_argument("--heldout-tgt", metavar="FILE")
     sm.add_argument("--energy", choices=["iso", "conf"], default="iso")

@@ -32,7 +32,8 @@ from scipy.sparse.csgraph import dijkstra, minimum_spanning_tree
 from ..errors import TopologyError
 from .topology import boundary_loops, euler_characteristic, topology_report, unique_edges
 
-__all__ = ["CutResult", "edge_visibility_cost", "cut_graph", "cut_to_disk", "seam_edges", "seam_twins", "path_through_vertices"]
+__all__ = ["CutResult", "edge_visibility_cost", "cut_graph", "cut_to_disk", "seam_edges", "seam_twins", "path_through_vertices",
+           "shortest_common_chain"]
 
 logger = logging.getLogger(__name__)
 
@@ -310,3 +311,90 @@ def seam_twins(seam: np.ndarray, J: np.ndarray) -> np.ndarray:
         else:
             first[key] = (a0, a1)
     return np.asarray(out, dtype=np.int64).reshape(-1, 2, 2)
+
+
+def shortest_common_chain(points, *, scales=None, exact_up_to: int = 12) -> np.ndarray:
+    """The order of K corresponding keypoints that makes the shortest open chain on every shape at once.
+
+    ``points``: a sequence of (K, 3) arrays, one per shape, row i of each the same keypoint;
+    ``scales``: one length per shape (default: its keypoints' bounding-box diagonal) that divides its
+    distances, so every shape counts the same. Returns ``order`` (K,), a permutation minimising
+
+        Σ_s Σ_i |P_s[order[i+1]] − P_s[order[i]]| / scale_s,
+
+    the open Hamiltonian path of least total length (Held-Karp, exact for K ≤ ``exact_up_to``;
+    beyond, nearest neighbour from every start followed by 2-opt). Cutting two shapes along chains
+    through their keypoints in this order joins neighbouring keypoints (leg to leg, around the body)
+    on both, where an arbitrary order sends the cut across the shape, on sides that differ between
+    shapes. Of a chain's two directions, the one that starts at the lower index is returned.
+    """
+    P = [np.asarray(p, dtype=np.float64) for p in points]
+    if not P or any(p.ndim != 2 or p.shape != P[0].shape for p in P):
+        raise ValueError("points: one (K, d) array per shape, all of the same shape")
+    K = P[0].shape[0]
+    if K <= 2:
+        return np.arange(K)
+    if scales is None:
+        scales = [max(float(np.linalg.norm(p.max(0) - p.min(0))), 1e-300) for p in P]
+    D = sum(np.linalg.norm(p[:, None] - p[None], axis=2) / s for p, s in zip(P, scales))
+    if K <= exact_up_to:
+        return _held_karp_path(D)
+    return _two_opt_path(D)
+
+
+def _held_karp_path(D: np.ndarray) -> np.ndarray:
+    K = len(D)
+    n = 1 << K
+    dp = np.full((n, K), np.inf)
+    par = np.full((n, K), -1, dtype=np.int64)
+    dp[1 << np.arange(K), np.arange(K)] = 0.0
+    for S in range(1, n):
+        row = dp[S]
+        ends = np.flatnonzero(np.isfinite(row))
+        if len(ends) == 0:
+            continue
+        for k in range(K):
+            if (S >> k) & 1:
+                continue
+            c = row[ends] + D[ends, k]
+            i = int(np.argmin(c))
+            T = S | (1 << k)
+            if c[i] < dp[T, k] - 1e-12:
+                dp[T, k], par[T, k] = c[i], ends[i]
+    full = n - 1
+    j = int(np.argmin(dp[full]))
+    out, S = [], full
+    while j >= 0:
+        out.append(j)
+        pj = int(par[S, j])
+        S ^= 1 << j
+        j = pj
+    out = np.asarray(out[::-1])
+    return out if out[0] <= out[-1] else out[::-1]
+
+
+def _two_opt_path(D: np.ndarray) -> np.ndarray:
+    K = len(D)
+
+    def length(o):
+        return float(D[o[:-1], o[1:]].sum())
+
+    best = None
+    for start in range(K):
+        o, left = [start], set(range(K)) - {start}
+        while left:
+            nxt = min(left, key=lambda k: D[o[-1], k])
+            o.append(nxt)
+            left.remove(nxt)
+        o = np.asarray(o)
+        improved = True
+        while improved:
+            improved = False
+            for i in range(0, K - 1):
+                for j in range(i + 1, K):
+                    cand = np.r_[o[:i], o[i:j + 1][::-1], o[j + 1:]]
+                    if length(cand) < length(o) - 1e-12:
+                        o, improved = cand, True
+        if best is None or length(o) < length(best) - 1e-12:
+            best = o
+    return best if best[0] <= best[-1] else best[::-1]

@@ -53,6 +53,12 @@ class Keypoints:
     def __len__(self) -> int:
         return int(self.indices.shape[0] if self.indices is not None else self.points.shape[0])
 
+    def take(self, order) -> "Keypoints":
+        """These keypoints in another order (or a subset): rows ``order`` (K',)."""
+        order = np.asarray(order, dtype=np.int64)
+        return Keypoints(self.kind, None if self.indices is None else self.indices[order],
+                         None if self.points is None else self.points[order], self.source)
+
 
 _MAX_INDEX = 2 ** 53
 _INT_TOKEN = re.compile(r"^\+?[0-9]+$")
