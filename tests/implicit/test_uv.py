@@ -133,3 +133,23 @@ def test_xatlas_sees_a_normalised_mesh_at_any_scale(tmp_path, capfd):
     assert "ASSERT" not in out.out + out.err and out.out == ""
     # the uvs do not depend on the scale either
     np.testing.assert_allclose(generate_atlas(V * 1e12, F), generate_atlas(V, F), atol=1e-6)
+
+
+def _signed(T):
+    e1, e2 = T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]
+    return e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+
+
+def test_xatlas_charts_face_up():
+    pytest.importorskip("xatlas")
+    import trimesh
+
+    from neuralatlas.implicit.uv import generate_atlas
+
+    # with xatlas' default packing 63 % of the icosphere's uv triangles are clockwise (mirrored charts)
+    m = trimesh.creation.icosphere(subdivisions=3)
+    UV = generate_atlas(m.vertices, m.faces)
+    assert (_signed(UV) > 0).all() and UV.min() >= 0 and UV.max() <= 1
+    # and the mirror image of the mesh (faces reversed) gets charts facing up too
+    UV2 = generate_atlas(m.vertices * np.array([-1.0, 1.0, 1.0]), m.faces[:, ::-1])
+    assert (_signed(UV2) > 0).all()

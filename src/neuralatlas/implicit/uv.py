@@ -175,9 +175,18 @@ def generate_atlas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     # xatlas works in float32 with absolute tolerances: at 1e12 its normals fail to normalise (it loops,
     # printing asserts), at 1e-12 it splits the mesh into hundreds of charts. Give it the mesh centred and
     # scaled to a unit bounding box; its uvs are scale-free, so nothing has to be mapped back.
+    # Every chart faces up (its uv triangles counter-clockwise like the faces): with xatlas' defaults the
+    # packer's chart rotation swaps u and v and mirrors charts (xatlas issue #71; all of woody, 63 % of
+    # an icosphere's faces), so a texture painted on them appears mirrored and a tangent frame from the
+    # UVs is left-handed. fix_winding with rotate_charts off is xatlas' own remedy.
     Vn = normalized_for_tools(V)
-    vmap, idx, uvs = xatlas.parametrize(np.ascontiguousarray(Vn, dtype=np.float32),
-                                        np.ascontiguousarray(F, dtype=np.uint32))
+    atlas = xatlas.Atlas()
+    atlas.add_mesh(np.ascontiguousarray(Vn, dtype=np.float32), np.ascontiguousarray(F, dtype=np.uint32))
+    chart_options, pack_options = xatlas.ChartOptions(), xatlas.PackOptions()
+    chart_options.fix_winding = True
+    pack_options.rotate_charts = False
+    atlas.generate(chart_options, pack_options)
+    vmap, idx, uvs = atlas[0]
     if idx.shape[0] != F.shape[0] or not np.array_equal(vmap[idx], F):
         raise ParameterizationError("xatlas changed the faces of the mesh; cannot use its atlas")
     return np.asarray(uvs, dtype=np.float64)[idx]
