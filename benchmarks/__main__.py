@@ -28,6 +28,7 @@ BENCHMARKS = {
     "map": "map_benchmark.py",
     "collection": "collection_benchmark.py",
     "batch": "batch_benchmark.py",
+    "texture_bake": "texture_bake.py",
     "atlas": "atlas_benchmark.py",
 }
 
