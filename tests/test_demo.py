@@ -181,3 +181,21 @@ def test_real_quick_demo_from_the_command_line(tmp_path):
     gt = doc["map"]["true_error_mean_rel"]
     assert np.isfinite(gt) and 0 <= gt < 0.5
     print(f"neuralatlas demo --quick: {seconds:.0f} s (load {os.getloadavg()[0]:.1f})")
+
+
+def test_the_summary_heads_the_map_with_the_vertex_map_figures():
+    """One sample in a sliver of the target's UV mesh can decide the sample-based D_iso mean (1e6 once on the
+    real demo while the vertex map's mean was 4.51): the summary line shows the vertex map and the median."""
+    from neuralatlas.demo import demo_text
+
+    st = {k: 1.0 for k in ("total", "shapes", "prepare", "fit", "parametrize", "map", "transfer", "report")}
+    d = {"stages_seconds": st, "output": "o", "report": "r",
+         "prepare": {"vertices": 1, "genus": 0, "uv_flipped_triangles": 0, "uv_sym_dirichlet_mean": 6.0},
+         "fit": {"mean_error_rel": 1e-4, "normal_error_deg_mean": 1.0, "bytes": 3},
+         "parametrize": {"d_iso_mean": 4.8, "slim_free_d_iso_mean": 4.77, "input_d_iso_mean": 6.6, "flipped_triangles": 0},
+         "map": {"d_iso_mean": 1.02e6, "d_iso_median": 4.22, "proxy_d_iso_mean": 5.14, "flipped_fraction": 1e-3,
+                 "vm_sd_mean": 4.51, "proxy_vm_sd_mean": 5.14, "vm_flipped_area": 6e-4, "keypoint_error_rel": 2.8e-3,
+                 "true_error_mean_rel": 0.029}}
+    line = next(l for l in demo_text(d).splitlines() if l.strip().startswith("map"))
+    assert "vertex-map SD mean 4.51 (proxy 5.14)" in line and "D_iso median 4.22" in line and "0.06%" in line
+    assert "1020000" not in line and "e+06" not in line

@@ -429,8 +429,10 @@ def run_demo(output: str | Path, config: Optional[DemoConfig] = None, *, progres
         "fit": {k: m[k] for k in ("mean_error_rel", "normal_error_deg_mean", "chamfer_rel", "bytes")},
         "parametrize": {"d_iso_mean": p["d_iso_mean"], "flipped_triangles": p["flipped_triangles"],
                         "slim_free_d_iso_mean": p["slim_free"]["d_iso_mean"], "input_d_iso_mean": p["input"]["d_iso_mean"]},
-        "map": {"d_iso_mean": pm["d_iso_mean"], "proxy_d_iso_mean": pm["proxy"]["d_iso_mean"],
-                "flipped_fraction": pm["flipped_fraction"], "keypoint_error_rel": pm.get("keypoint_error_rel"),
+        "map": {"d_iso_mean": pm["d_iso_mean"], "d_iso_median": pm["d_iso_median"],
+                "proxy_d_iso_mean": pm["proxy"]["d_iso_mean"], "flipped_fraction": pm["flipped_fraction"],
+                "vm_sd_mean": pm.get("vm_sd_mean"), "proxy_vm_sd_mean": pm["proxy"].get("vm_sd_mean"),
+                "vm_flipped_area": pm.get("vm_flipped_area"), "keypoint_error_rel": pm.get("keypoint_error_rel"),
                 "true_error_mean_rel": gt["mean"]},
     }
     files = sorted(p.name for p in out.iterdir() if p.is_file() and not p.name.startswith("."))
@@ -451,8 +453,14 @@ def demo_text(d: dict) -> str:
         *([f"  baseline     {st['baseline']:6.1f} s  the paper preset on spot, same budget"] if "baseline" in st else []),
         f"  parametrize  {st['parametrize']:6.1f} s  D_iso mean {p['d_iso_mean']:.3f} (SLIM free "
         f"{p['slim_free_d_iso_mean']:.3f}, input {p['input_d_iso_mean']:.3f}), {p['flipped_triangles']} flips",
-        f"  map          {st['map']:6.1f} s  D_iso mean {m['d_iso_mean']:.2f} (proxy {m['proxy_d_iso_mean']:.2f}), "
-        f"flipped {100 * m['flipped_fraction']:.2f}%, keypoints {'-' if kp is None else f'{kp:.1e}'}",
+        # the vertex map's figures (the inter-surface literature's measure of what `transfer` delivers on the
+        # mesh): the sample-based D_iso mean can be decided by one sample in a sliver of the target's UV mesh
+        (f"  map          {st['map']:6.1f} s  vertex-map SD mean {m['vm_sd_mean']:.2f} (proxy "
+         f"{m['proxy_vm_sd_mean']:.2f}), D_iso median {m['d_iso_median']:.2f}, flipped area "
+         f"{100 * m['vm_flipped_area']:.2f}%, keypoints {'-' if kp is None else f'{kp:.1e}'}"
+         if m.get("vm_sd_mean") is not None and m.get("proxy_vm_sd_mean") is not None else
+         f"  map          {st['map']:6.1f} s  D_iso mean {m['d_iso_mean']:.2f} (proxy {m['proxy_d_iso_mean']:.2f}), "
+         f"flipped {100 * m['flipped_fraction']:.2f}%, keypoints {'-' if kp is None else f'{kp:.1e}'}"),
         f"  transfer     {st['transfer']:6.1f} s  error against the true correspondence {m['true_error_mean_rel']:.1e} "
         "of the diagonal",
         f"  report       {st['report']:6.1f} s  {d['report']}",
