@@ -110,8 +110,17 @@ def _sigint(*_a, **_k):
     os.kill(os.getpid(), signal.SIGINT)
 
 
+@pytest.fixture()
+def default_sigint():
+    """Python's own SIGINT handler, as a fresh `neuralatlas` process has it: a library used by an earlier test
+    in this process (Ray's driver) can leave its own, and then SIGINT raises no KeyboardInterrupt."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 @pytest.mark.parametrize("where", ["training", "after-save", "during-commit"])
-def test_sigint_in_process_keeps_old_or_commits_whole(fitted, monkeypatch, capsys, where):
+def test_sigint_in_process_keeps_old_or_commits_whole(fitted, monkeypatch, capsys, where, default_sigint):
     mesh, out, png = fitted
     old = _snapshot(out, png)
     import neuralatlas.maps.fit as fit_mod
