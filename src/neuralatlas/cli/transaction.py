@@ -96,9 +96,10 @@ class OutputTransaction:
     def commit(self) -> None:
         """Rename every temporary onto its target (SIGINT deferred; undone if a rename fails)."""
         pending: list[int] = []
-        old = None
+        old, installed = None, False
         if threading.current_thread() is threading.main_thread():
             old = signal.signal(signal.SIGINT, lambda s, f: pending.append(s))
+            installed = True
         done: list[tuple[Path, Path | None]] = []
         try:
             mode = 0o666 & ~_umask()
@@ -130,8 +131,10 @@ class OutputTransaction:
             self.committed = True
             self._cleanup(keep_created=True)
         finally:
-            if old is not None:
-                signal.signal(signal.SIGINT, old)
+            # signal.signal returns None when the previous handler was not set from Python (a C library's):
+            # Python's own handler then, never the deferring one left behind (SIGINT would be swallowed)
+            if installed:
+                signal.signal(signal.SIGINT, old if old is not None else signal.default_int_handler)
         if pending:
             raise KeyboardInterrupt  # after the commit: the new outputs are complete
 
