@@ -27,7 +27,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = Path("/work/shared/data")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.common import DATA  # noqa: E402  (NEURALATLAS_DATA, default ../shared/data beside the checkout)
 MESHES = ["alligator", "cheburashka", "cow", "homer", "spot", "suzanne", "teapot", "woody"]
 SHREC = [f"{c}_{k}" for c in ("teddy", "ant") for k in range(1, 5)]
 

@@ -32,6 +32,7 @@ cells exist.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -66,6 +67,7 @@ def _rows(vts: Path) -> list[str]:
     return [l for l in vts.read_text().splitlines() if l.strip()]
 
 
+@functools.lru_cache(maxsize=None)
 def pair_rows(name: str) -> tuple[list[int], list[int], list[int]]:
     """The keypoint rows of a pair: cut (in the order the shapes are cut through), constraints, held out.
 
