@@ -10,8 +10,11 @@ Rows (same jobs, same fixed step count, 1 torch thread per job everywhere):
 
 Every row has its own empty output folder (nothing cached). ``overhead per job`` =
 (wall × workers − Σ job seconds) / jobs: the worker-seconds a job costs beyond its own work
-(Ray start, worker processes importing torch, scheduling, idle tail). Results:
-benchmarks/results/batch.json and batch.md (commit, machine, torch threads, load before/after).
+(Ray start, worker processes importing torch, scheduling, idle tail). Each row is a cell of the
+shared store (:class:`benchmarks.common.Benchmark`: ``results/batch.cells.jsonl`` with commit,
+code tree, machine, torch threads and load before/after per row; a row already measured on the
+same code is skipped); batch.json and batch.md are rendered from the cells. The rows use both
+cores: run it alone (``python -m benchmarks run batch``).
 """
 from __future__ import annotations
 
@@ -28,27 +31,18 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.common import DATA  # noqa: E402  (NEURALATLAS_DATA, default ../shared/data beside the checkout)
+from benchmarks.common import DATA, Benchmark, markdown_table  # noqa: E402  (DATA: NEURALATLAS_DATA, default ../shared/data)
 MESHES = ["alligator", "cheburashka", "cow", "homer", "spot", "suzanne", "teapot", "woody"]
 SHREC = [f"{c}_{k}" for c in ("teddy", "ant") for k in range(1, 5)]
-
-
-def _machine() -> dict:
-    import torch
-
-    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")),
-               platform.processor())
-    try:
-        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
-                                text=True).stdout.strip()
-        dirty = bool(subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
-                                    capture_output=True, text=True).stdout.strip())
-    except OSError:
-        commit, dirty = None, None
-    import ray
-
-    return {"commit": commit, "dirty": dirty, "cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__,
-            "ray": ray.__version__, "python": platform.python_version(), "torch_threads_per_job": 1}
+CODE_PATHS = ["benchmarks/batch_benchmark.py", "src/neuralatlas/batch", "src/neuralatlas/atlas/distributed.py",
+              "src/neuralatlas/atlas/train.py", "src/neuralatlas/maps/fit.py", "src/neuralatlas/prepared"]
+CAPTION = ("Batches on Ray and atlases over torch.distributed. Every batch row runs the same jobs (prepare + fit "
+           "of each shape, the same fixed step count, no wall-clock budget: the table is about throughput), 1 torch "
+           "thread per job, each row in an empty output folder; *wall s* includes starting Ray and its worker "
+           "processes; overhead/job = (wall × workers − Σ job s) / jobs. The DDP rows train one atlas for the same "
+           "steps, seed and points with 1 and 2 processes (gloo, 1 thread each); *train s* excludes the process "
+           "starts and shape reading. Rows run one after the other on a 2-core machine: the 2-worker rows use both "
+           "cores, so the load column says what else ran.")
 
 
 def _files(n: int) -> list[str]:
@@ -134,68 +128,54 @@ def run_ddp(shapes: list[str], nproc: int, steps: int, points: int, out: Path) -
             "wall_s": round(wall, 2), "distributed": a.train.get("distributed"), "load_average": os.getloadavg()}
 
 
-def _write(doc: dict, out: Path) -> None:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(doc, indent=1))
-    m, L = doc["machine"], doc["load_average_start"]
-    lines = ["# Batches on Ray and atlases over torch.distributed", "",
-             f"commit {m['commit']}{' (dirty)' if m['dirty'] else ''}; {m['cpu']}, {m['cores']} cores; torch "
-             f"{m['torch']}, Ray {m['ray']}; 1 torch thread per job / process. Load average (1, 5, 15 min) at start "
-             f"{', '.join(f'{x:.1f}' for x in L)}, at end "
-             f"{', '.join(f'{x:.1f}' for x in doc.get('load_average_end') or L)} (2 cores shared with ~7 other "
-             "sessions: every time is inflated and noisy).", "",
-             f"## {doc['shapes']} shapes × prepare + fit ({doc['steps']} steps, fast preset, evaluation on "
-             f"{doc['eval_samples']} samples) = {2 * doc['shapes']} jobs", "",
-             "Every row runs the same 32 jobs with the same fixed step count (no budget), 1 torch thread per job, "
-             "each in an empty output folder; wall s includes starting Ray and its worker processes. Overhead/job "
-             "= (wall × workers − Σ job s) / jobs. Under this load the 2-worker rows also get a larger share of "
-             "the shared CPU (2 of ~17 runnable processes instead of 1), so their speed-up is the share, not "
-             "two idle cores; Σ job s differs between rows for the same reason (the same jobs, slower or faster "
-             "under the others' load).", "",
-             "| row | workers | jobs ok | wall s | Σ job s | jobs/min | overhead/job s | Ray start s |",
-             "|---|---|---|---|---|---|---|---|"]
-    for r in doc["rows"]:
-        if "jobs" in r:
-            lines.append(f"| {r['row']} | {r['workers']} | {r['ok']}/{r['jobs']} | {r['wall_s']} | "
-                         f"{r['job_seconds_sum']} | {r['jobs_per_min']} | {r['overhead_per_job_s']} | "
-                         f"{r.get('ray_start_s', '–')} |")
-    fails = sorted({f for r in doc["rows"] for f in r.get("failed", [])})
-    if fails:
-        lines += ["", "Failed jobs (rows of the table, the batch went on): " + "; ".join(fails[:6])]
-    ddp = [r for r in doc["rows"] if r["row"].startswith("ddp")]
+def table(cells: list[dict]) -> str:
+    """The batch rows and the DDP rows of the cells, and the prediction drawn from them."""
+    rows = [c["row"] for c in cells]
+    jobs = [r for r in rows if "jobs" in r]
+    out = []
+    if jobs:
+        r0 = jobs[0]
+        out += [f"{r0['shapes']} shapes × prepare + fit ({r0['steps']} steps, fast preset, evaluation on "
+                f"{r0['eval_samples']} samples) = {r0['jobs']} jobs; Ray {r0.get('ray', '?')}.", "",
+                markdown_table(["row", "workers", "jobs ok", "wall s", "Σ job s", "jobs/min", "overhead/job s",
+                                "Ray start s", "load before → after"],
+                               [[r["row"], r["workers"], f"{r['ok']}/{r['jobs']}", r["wall_s"], r["job_seconds_sum"],
+                                 r["jobs_per_min"], r["overhead_per_job_s"], r.get("ray_start_s", "–"),
+                                 f"{c['load_before'][0]:.1f} → {c['load_after'][0]:.1f}"]
+                                for c in cells for r in [c["row"]] if "jobs" in r])]
+        fails = sorted({f for r in jobs for f in r.get("failed", [])})
+        if fails:
+            out += ["", "Failed jobs (the batch went on): " + "; ".join(fails[:6])]
+    ddp = [c for c in cells if c["row"]["row"].startswith("ddp")]
     if ddp:
-        lines += ["", f"## One atlas, torchrun --distributed ({ddp[0].get('shapes')}, {ddp[0].get('steps')} steps, "
-                      f"{ddp[0].get('points')} points)", "",
-                  "Same shapes, seed, steps and points; only the number of processes differs (gloo, "
-                  "1 thread each). The two losses agree to float32 summation order; train s excludes the "
-                  "process starts and shape reading.", "",
-                  "| processes | loss at step 0 | loss at last step | train s | s/step |", "|---|---|---|---|---|"]
-        for r in ddp:
-            if "error" in r:
-                lines.append(f"| {r['row']} | error: {r['error']} | | | |")
-            else:
-                lines.append(f"| {r['processes']} | {r['loss_first']:.8g} | {r['loss_final']:.8g} | "
-                             f"{r['train_seconds']} | {r['seconds_per_step']} |")
-    if doc.get("prediction"):
-        lines += ["", "## What this predicts for 1,000 shapes on 10 nodes", "", doc["prediction"]]
-    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+        d0 = ddp[0]["row"]
+        out += ["", f"One atlas, torchrun --distributed ({d0.get('shapes')}, {d0.get('steps')} steps, "
+                    f"{d0.get('points')} points); the two losses agree to float32 summation order.", "",
+                markdown_table(["processes", "loss at step 0", "loss at last step", "train s", "s/step", "load before → after"],
+                               [[r["row"], f"error: {r['error']}", "", "", "", ""] if "error" in r else
+                                [r["processes"], f"{r['loss_first']:.8g}", f"{r['loss_final']:.8g}", r["train_seconds"],
+                                 r["seconds_per_step"], f"{c['load_before'][0]:.1f} → {c['load_after'][0]:.1f}"]
+                                for c in ddp for r in [c["row"]]])]
+    pred = _predict(rows, cores=cells[-1]["machine"]["cores"]) if cells else ""
+    if pred:
+        out += ["", "**What this predicts for 1,000 shapes on 10 nodes.** " + pred]
+    return "\n".join(out)
 
 
-def _predict(doc: dict, *, shapes: int = 1000, nodes: int = 10) -> str:
+def _predict(measured: list[dict], *, cores: int, shapes: int = 1000, nodes: int = 10) -> str:
     """Extrapolate from the measured rows: each of the cluster's slots runs jobs back to back."""
-    rows = {r["row"]: r for r in doc["rows"]}
+    rows = {r["row"]: r for r in measured}
     if "serial" not in rows or not ({"cluster-2x1", "ray-2"} & set(rows)):
         return ""
     t_job = rows["serial"]["job_seconds_sum"] / rows["serial"]["jobs"]
     multi = rows.get("cluster-2x1") or rows["ray-2"]
     o = max(multi["overhead_per_job_s"], 0.0)
     start = multi.get("ray_start_s", 0.0)
-    cores = doc["machine"]["cores"]
     jobs = 2 * shapes
     slots = nodes * cores
     t = start + jobs / slots * (t_job + o)
     serial = jobs * t_job
-    return (f"Measured here: {t_job:.1f} s of work per job (serial row: prepare or a {doc['steps']}-step fit of "
+    return (f"Measured here: {t_job:.1f} s of work per job (serial row: prepare or a {rows['serial']['steps']}-step fit of "
             f"these meshes, under the load above) and {o:.1f} worker-seconds of overhead per job on the "
             f"simulated 2-node cluster (Ray start {start:.0f} s). {shapes} shapes = {jobs} jobs on {nodes} nodes "
             f"like this one ({cores} cores each, {slots} one-CPU slots, jobs back to back) ≈ {start:.0f} + "
@@ -214,55 +194,48 @@ def main(argv=None) -> int:
     ap.add_argument("--shapes", type=int, default=16)
     ap.add_argument("--steps", type=int, default=50, help="fit steps per shape (default 50)")
     ap.add_argument("--eval-samples", type=int, default=5000)
-    ap.add_argument("--rows", nargs="+", default=["serial", "ray-1", "ray-2", "cluster-2x1", "ddp"])
+    ap.add_argument("--rows", nargs="+", default=["serial", "ray-1", "ray-2", "cluster-2x1", "ddp-1", "ddp-2"])
     ap.add_argument("--ddp-steps", type=int, default=40)
     ap.add_argument("--ddp-points", type=int, default=500)
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "batch"))
-    ap.add_argument("--rewrite", action="store_true", help="only add the prediction to --out's JSON, rewrite the .md")
+    ap.add_argument("--fresh", action="store_true", help="measure every row again (the stored ones are kept)")
+    ap.add_argument("--render", action="store_true", help="only render batch.json / batch.md from the cells")
+    ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    if args.rewrite:
-        doc = json.loads(Path(args.out).with_suffix(".json").read_text())
-        doc["prediction"] = _predict(doc)
-        _write(doc, Path(args.out))
-        return 0
-    from neuralatlas.batch import BatchOptions, read_manifest
+    bad = [r for r in args.rows if r not in ("serial", "ray-1", "ray-2", "cluster-2x1", "ddp-1", "ddp-2")]
+    if bad:
+        ap.error(f"unknown row {bad[0]}")
+    bench = Benchmark("batch", code_paths=CODE_PATHS, caption=CAPTION, fresh=args.fresh, results=args.results,
+                      command="python -m benchmarks run batch")
+    if not args.render:
+        import ray
 
-    work = Path(tempfile.mkdtemp(prefix="na-batch-bench-"))
-    files = _files(args.shapes)
-    (work / "m.csv").write_text("mesh\n" + "\n".join(files) + "\n")
-    manifest = read_manifest(work / "m.csv")
-    opts = BatchOptions(jobs=("fit",), steps=args.steps, eval_samples=args.eval_samples, eval_resolution=64)
-    doc = {"shapes": len(files), "files": files, "steps": args.steps, "eval_samples": args.eval_samples,
-           "machine": _machine(), "load_average_start": os.getloadavg(), "rows": []}
-    out = Path(args.out)
-    try:
-        for row in args.rows:
-            d = work / row
-            if row == "serial":
-                r = run_serial(manifest, opts, d)
-            elif row in ("ray-1", "ray-2"):
-                r = run_ray(manifest, opts, d, row, cpus=int(row[-1]))
-            elif row == "cluster-2x1":
-                r = run_ray(manifest, opts, d, row, two_nodes=True)
-            elif row == "ddp":
-                shapes = [str(DATA / "shrec07" / f"{s}.obj") for s in ("teddy_1", "ant_1")]
-                for n in (1, 2):
-                    doc["rows"].append(run_ddp(shapes, n, args.ddp_steps, args.ddp_points, work))
-                    print(json.dumps(doc["rows"][-1]), flush=True)
-                    doc["load_average_end"] = os.getloadavg()
-                    _write(doc, out)
-                continue
-            else:
-                raise SystemExit(f"unknown row {row}")
-            doc["rows"].append(r)
-            print(json.dumps(r), flush=True)
-            doc["load_average_end"] = os.getloadavg()
-            _write(doc, out)
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    doc["load_average_end"] = os.getloadavg()
-    doc["prediction"] = _predict(doc)
-    _write(doc, out)
+        from neuralatlas.batch import BatchOptions, read_manifest
+
+        work = Path(tempfile.mkdtemp(prefix="na-batch-bench-"))
+        files = _files(args.shapes)
+        (work / "m.csv").write_text("mesh\n" + "\n".join(files) + "\n")
+        manifest = read_manifest(work / "m.csv")
+        opts = BatchOptions(jobs=("fit",), steps=args.steps, eval_samples=args.eval_samples, eval_resolution=64)
+        info = {"shapes": len(files), "steps": args.steps, "eval_samples": args.eval_samples, "ray": ray.__version__}
+        try:
+            for row in args.rows:
+                d = work / row
+                if row.startswith("ddp"):
+                    shapes = [str(DATA / "shrec07" / f"{s}.obj") for s in ("teddy_1", "ant_1")]
+                    params = {"row": row, "steps": args.ddp_steps, "points": args.ddp_points}
+                    bench.cell(params, lambda: run_ddp(shapes, int(row[-1]), args.ddp_steps, args.ddp_points, work))
+                    continue
+                if row == "serial":
+                    fn = lambda: run_serial(manifest, opts, d)  # noqa: E731
+                elif row == "cluster-2x1":
+                    fn = lambda: run_ray(manifest, opts, d, row, two_nodes=True)  # noqa: E731
+                else:
+                    fn = lambda: run_ray(manifest, opts, d, row, cpus=int(row[-1]))  # noqa: E731
+                bench.cell({"row": row, "shapes": len(files), "steps": args.steps, "eval_samples": args.eval_samples},
+                           lambda: {**fn(), **info, "files": [Path(f).name for f in files]})
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+    print(bench.render(table))
     return 0
 
 
