@@ -23,33 +23,47 @@ with the same map budget (``--budget``), and ``fast-180`` (the new map at 180 s,
 fits and the map take ≤ 5 minutes). The fits (fast preset, ``--fit-budget`` s each) are done
 once per pair and cached in benchmarks/cache/ (not committed); their seconds are recorded.
 
-Every cell runs in its own process (so its peak memory is its own), is appended to
-benchmarks/results/map_cells.jsonl with commit, machine (CPU model, cores, torch version and
-threads) and the load average before and after, and is skipped when it is already there.
-Evaluation is outside the clock. The table benchmarks/results/map.md is rendered from whatever
-cells exist.
+Every cell runs in its own process (so its peak memory is its own), torch on ``--threads``
+threads (1), and is a cell of the shared store (:class:`benchmarks.common.Benchmark`:
+benchmarks/results/map.cells.jsonl with commit, code tree, machine, threads and the load average
+before and after; a cell already measured on the same code is skipped). Evaluation is outside
+the clock. map.json and map.md are rendered from whatever cells exist. The cells measured before
+the shared store (by commits up to 6a7df7f, threads 1-2, some from uncommitted trees) are kept in
+map_cells.jsonl and map_cells_superseded.jsonl as history.
 """
 from __future__ import annotations
 
 import argparse
 import functools
 import json
-import os
-import platform
 import resource
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-SHREC = ROOT.parent / "shared" / "data" / "shrec07"
-MESHES = ROOT.parent / "shared" / "data" / "meshes"
+sys.path.insert(0, str(ROOT))
+from benchmarks.common import DATA, Benchmark, markdown_table  # noqa: E402
+
+SHREC = DATA / "shrec07"
+MESHES = DATA / "meshes"
 RESULTS = HERE / "results"
-CELLS = RESULTS / "map_cells.jsonl"
 CACHE = HERE / "cache"
+PICTURES = RESULTS  # where table() draws the per-face pictures
+
+CODE_PATHS = ["benchmarks/map_benchmark.py", "benchmarks/data/cow.txt", "benchmarks/data/spot.txt", "src/neuralatlas/maps",
+              "src/neuralatlas/metrics", "src/neuralatlas/preparation.py", "src/neuralatlas/prepared",
+              "src/neuralatlas/geometry/cut.py"]
+CAPTION = ("Surface-to-surface maps, the delivered vertex map: every source vertex sent through the map, each source "
+           "triangle mapped linearly onto the triangle of its vertices' images, both shapes at unit area "
+           "(`neuralatlas.metrics.vertex_map_distortion`). Same map training budget for every method of a pair (the "
+           "*budget* in the method column; `fast-180` is the new map at 180 s so that both fits and the map fit in 5 "
+           "minutes); *train s* is the measured training time, evaluation outside the clock; both fits (fast preset) "
+           "are shared by every method of a pair, their seconds in *fits s*; peak memory is the cell's own process; "
+           "torch on 1 thread. Held-out error: mean distance of the held-out keypoints relative to the target's "
+           "bounding-box diagonal.")
 
 PAIRS = {
     "cow_spot": dict(src=(MESHES / "cow.obj", HERE / "data" / "cow.txt"), tgt=(MESHES / "spot.obj", HERE / "data" / "spot.txt"),
@@ -122,27 +136,6 @@ def _fitted(name: str, fit_budget: float):
     return out, secs
 
 
-def _machine() -> dict:
-    import torch
-
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "threads": torch.get_num_threads()}
-
-
-def _commit() -> str:
-    r = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
-    dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no", "src"],
-                           capture_output=True, text=True).stdout.strip()
-    return r.stdout.strip() + ("+dirty" if dirty else "")
-
-
 def run_cell(pair: str, method: str, budget: float, fit_budget: float) -> dict:
     import numpy as np
 
@@ -152,7 +145,6 @@ def run_cell(pair: str, method: str, budget: float, fit_budget: float) -> dict:
     from neuralatlas.maps.surface_to_surface import (CompositeMap, pair_preset, source_vertex_images)
     from neuralatlas.metrics import face_symmetric_dirichlet
 
-    load0 = os.getloadavg()
     (src, tgt), fit_secs = _fitted(pair, fit_budget)
     cut, cons, held = pair_rows(pair)
     tmp = Path(tempfile.mkdtemp())
@@ -179,60 +171,38 @@ def run_cell(pair: str, method: str, budget: float, fit_budget: float) -> dict:
             "fit_seconds": fit_secs, "fit_budget_s": fit_budget, "peak_rss_mb": round(
                 resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
             "metrics": r, "lr_reductions": m.get("lr_reductions"), "warnings": pair_.meta["warnings"],
-            "keypoints": {"cut": cut, "constraints": cons, "held_out": held},
-            "commit": _commit(), "machine": _machine(), "load_before": list(load0), "load_after": list(os.getloadavg()),
-            "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+            "keypoints": {"cut": cut, "constraints": cons, "held_out": held}}
 
 
-def done_cells() -> dict:
-    out = {}
-    if CELLS.exists():
-        for line in CELLS.read_text().splitlines():
-            if line.strip():
-                c = json.loads(line)
-                out[(c["pair"], c["method"])] = c
-    return out
-
-
-def render() -> None:
-    cells = done_cells()
-    head = ("| pair | method | SD mean | SD median | SD p99 | mean / median | flipped % | collapsed % | coverage "
-            "| held-out err | proxy held-out | train s | fits s | peak MB | load before → after |")
-    lines = ["# Surface-to-surface maps: the delivered vertex map", "",
-             "Every source vertex sent through the map; each source triangle mapped linearly onto the triangle of its "
-             "vertices' images; both shapes at unit area (`neuralatlas.metrics.vertex_map_distortion`). Same map "
-             "training budget for every method (the `budget` column; `fast-180` is the new map at 180 s so that both fits "
-             "and the map fit in 5 minutes); evaluation outside the clock; peak memory is the cell's process. Held-out "
-             "error: mean distance of the held-out keypoints relative to the target's bounding-box diagonal.", "",
-             head, "|" + "|".join(["---"] * (head.count("|") - 1)) + "|"]
+def table(cells: list[dict]) -> str:
+    """The map table from the cells (pairs in PAIRS order, methods in METHODS order), and the pictures."""
+    by = {(c["params"]["pair"], c["params"]["method"]): c for c in cells}
+    rows = []
+    fmt = lambda v, f: "n/a" if v is None else format(v, f)  # noqa: E731
     for pair in PAIRS:
-        proxy_ho = (cells.get((pair, "proxy")) or {}).get("metrics", {}).get("heldout_keypoint_error_rel")
+        proxy_ho = ((by.get((pair, "proxy")) or {}).get("row") or {}).get("metrics", {}).get("heldout_keypoint_error_rel")
         for method in METHODS:
-            c = cells.get((pair, method))
+            c = by.get((pair, method))
             if c is None:
                 continue
-            r = c["metrics"]
-            fmt = lambda v, f: "n/a" if v is None else format(v, f)
-            lines.append(
-                f"| {pair} | {method} ({c['budget_s']:.0f} s) | {r['vm_sd_mean']:.2f} | {r['vm_sd_median']:.2f} | "
-                f"{r['vm_sd_p99']:.1f} | {r['vm_sd_mean'] / r['vm_sd_median']:.2f} | {100 * r['vm_flipped_area']:.3f} | "
-                f"{100 * r['vm_collapsed_area']:.3f} | {r['vm_coverage']:.3f} | "
-                f"{fmt(r.get('heldout_keypoint_error_rel'), '.4f')} | {fmt(proxy_ho, '.4f')} | {c['train_seconds']:.0f} | "
-                f"{'+'.join(f'{s:.0f}' for s in c['fit_seconds'] if s is not None)} | {c['peak_rss_mb']:.0f} | "
-                f"{c['load_before'][0]:.1f} → {c['load_after'][0]:.1f} |")
-    any_c = next(iter(cells.values()), None)
-    if any_c:
-        lines += ["", f"Machine: {any_c['machine']}; commits: {sorted({c['commit'] for c in cells.values()})}; "
-                      f"fits: fast preset, {any_c['fit_budget_s']:.0f} s each. Cells: benchmarks/results/map_cells.jsonl."]
-    missing = [f"{p}:{m}" for p in PAIRS for m in METHODS if (p, m) not in cells]
+            row, r = c["row"], c["row"]["metrics"]
+            rows.append([pair, f"{method} ({row['budget_s']:.0f} s)", f"{r['vm_sd_mean']:.2f}", f"{r['vm_sd_median']:.2f}",
+                         f"{r['vm_sd_p99']:.1f}", f"{r['vm_sd_mean'] / r['vm_sd_median']:.2f}",
+                         f"{100 * r['vm_flipped_area']:.3f}", f"{100 * r['vm_collapsed_area']:.3f}", f"{r['vm_coverage']:.3f}",
+                         fmt(r.get("heldout_keypoint_error_rel"), ".4f"), fmt(proxy_ho, ".4f"), f"{row['train_seconds']:.0f}",
+                         "+".join(f"{x:.0f}" for x in row["fit_seconds"] if x is not None), f"{row['peak_rss_mb']:.0f}",
+                         f"{c['load_before'][0]:.1f} → {c['load_after'][0]:.1f}"])
+    out = [markdown_table(["pair", "method", "SD mean", "SD median", "SD p99", "mean / median", "flipped %", "collapsed %",
+                           "coverage", "held-out err", "proxy held-out", "train s", "fits s", "peak MB",
+                           "load before → after"], rows)]
+    missing = [f"{p}:{m}" for p in PAIRS for m in METHODS if (p, m) not in by]
     if missing:
-        lines += ["", "Not measured (yet): " + ", ".join(missing)]
-    (RESULTS / "map.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    for key in cells:
-        f = CACHE / f"faces_{key[0]}_{key[1]}.npz"
-        if f.exists() and key[1] in ("fast", "fast-mlp"):
-            _picture(f, RESULTS / f"map_faces_{key[0]}_{key[1]}.png", f"{key[0]}, {key[1]}")
+        out += ["", "Not measured (yet): " + ", ".join(missing)]
+    for (pair, method) in by:
+        f = CACHE / f"faces_{pair}_{method}.npz"
+        if f.exists() and method in ("fast", "fast-mlp"):
+            _picture(f, PICTURES / f"map_faces_{pair}_{method}.png", f"{pair}, {method}")
+    return "\n".join(out)
 
 
 def _picture(npz: Path, png: Path, title: str) -> None:
@@ -271,31 +241,42 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--budget", type=float, default=300.0)
     ap.add_argument("--fit-budget", type=float, default=60.0)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads per cell (default 1)")
     ap.add_argument("--cells", default="", help="comma-separated PAIR:METHOD (default: all, in table order)")
-    ap.add_argument("--one", default="", help="run this one cell in this process and append it (used by the driver)")
-    ap.add_argument("--render", action="store_true")
+    ap.add_argument("--one", default="", help=argparse.SUPPRESS)   # PAIR:METHOD:OUT.json, run by the driver
+    ap.add_argument("--render", action="store_true", help="only render map.json / map.md from the cells")
+    ap.add_argument("--fresh", action="store_true", help="measure every cell again (the stored ones are kept)")
+    ap.add_argument("--results", type=Path, default=RESULTS, help=argparse.SUPPRESS)
     a = ap.parse_args()
-    if a.render:
-        render()
-        return
     if a.one:
-        pair, method = a.one.split(":")
-        cell = run_cell(pair, method, a.budget, a.fit_budget)
-        with open(CELLS, "a") as f:
-            f.write(json.dumps(cell) + "\n")
-        print(f"cell {pair}:{method} done: SD mean {cell['metrics']['vm_sd_mean']:.2f}", flush=True)
+        import torch
+
+        torch.set_num_threads(a.threads)
+        pair, method, out = a.one.split(":", 2)
+        Path(out).write_text(json.dumps(run_cell(pair, method, a.budget, a.fit_budget)))
         return
+    bench = Benchmark("map", code_paths=CODE_PATHS, caption=CAPTION, fresh=a.fresh, results=a.results,
+                      command="python -m benchmarks run map")
     todo = ([tuple(c.split(":")) for c in a.cells.split(",")] if a.cells else
             [(p, m) for m in ("proxy", "fast-mlp", "paper", "fast", "fast-180") for p in PAIRS])
-    for pair, method in todo:
-        if (pair, method) in done_cells():
-            print(f"skip {pair}:{method} (done)", flush=True)
-            continue
-        r = subprocess.run([sys.executable, __file__, "--one", f"{pair}:{method}", "--budget", str(a.budget),
-                            "--fit-budget", str(a.fit_budget)])
-        if r.returncode != 0:
-            print(f"cell {pair}:{method} failed ({r.returncode})", flush=True)
-    render()
+    bad = [f"{p}:{m}" for p, m in todo if p not in PAIRS or m not in METHODS]
+    if bad:
+        ap.error(f"unknown cell {bad[0]}: PAIR in {', '.join(PAIRS)}, METHOD in {', '.join(METHODS)}")
+    global PICTURES
+    PICTURES = a.results
+    if not a.render:
+        for pair, method in todo:
+            def one(pair=pair, method=method):
+                out = Path(tempfile.mkdtemp()) / "row.json"
+                subprocess.run([sys.executable, __file__, "--one", f"{pair}:{method}:{out}", "--budget", str(a.budget),
+                                "--fit-budget", str(a.fit_budget), "--threads", str(a.threads)], check=True)
+                return json.loads(out.read_text())
+            budget = 180.0 if method == "fast-180" else (0.0 if method == "proxy" else a.budget)
+            try:
+                bench.cell({"pair": pair, "method": method, "budget_s": budget, "fit_budget_s": a.fit_budget}, one)
+            except subprocess.CalledProcessError as e:
+                print(f"cell {pair}:{method} failed ({e.returncode})", flush=True)
+    print(bench.render(table))
 
 
 if __name__ == "__main__":
