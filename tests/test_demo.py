@@ -167,9 +167,10 @@ def test_demo_baked_colours_match_the_map_at_random_points():
 
 
 @pytest.mark.skipif(os.environ.get("NEURALATLAS_SLOW") != "1",
-                    reason="the real `neuralatlas demo --quick` took 391 s at load 15 on 2 cores: set NEURALATLAS_SLOW=1")
+                    reason="the quick preset already runs in-process for the demo tests (tests/demo_run.py); its "
+                           "command-line run adds 2 more minutes: set NEURALATLAS_SLOW=1")
 def test_real_quick_demo_from_the_command_line(tmp_path):
-    """`neuralatlas demo --quick --json` exactly as a user runs it: exit 0, every file, finite figures."""
+    """`neuralatlas demo --quick --json` exactly as a user runs it (a subprocess): exit 0, every file, finite figures."""
     t = time.perf_counter()
     r = subprocess.run([sys.executable, "-m", "neuralatlas", "demo", "--quick", "-o", str(tmp_path / "demo"), "--json"],
                        capture_output=True, text=True, timeout=1200)
