@@ -21,6 +21,7 @@ ROOT = HERE.parent
 
 # Smallest first. Each entry: the script and the results stem it writes.
 BENCHMARKS = {
+    "keypoints": "keypoints_benchmark.py",
     "jacobian": "jacobian_benchmark.py",
     "fit": "fit_benchmark.py",
     "param": "param_benchmark.py",
