@@ -29,7 +29,7 @@ def register(sub, common) -> None:
                         description="prepare → fit → parametrize → surface-to-surface map (with keypoints) onto a "
                                     "deformed spot → texture transfer, then a self-contained DIR/report.html.")
     sd.add_argument("-o", "--output", default="out/demo", help="output folder (default out/demo)")
-    sd.add_argument("--quick", action="store_true", help="short budgets (about 2 minutes instead of 10)")
+    sd.add_argument("--quick", action="store_true", help="short budgets: 50 s of training instead of 390 s")
     add_seed_option(sd)
     add_device_option(sd)
     sd.add_argument("--json", action="store_true")
