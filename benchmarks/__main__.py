@@ -56,6 +56,9 @@ def main(argv: list[str]) -> int:
         print(f"unknown benchmark {', '.join(bad)}; choose from {', '.join(present)}", file=sys.stderr)
         return 2
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT / "src"), os.environ.get("PYTHONPATH")]))}
+    # one torch thread unless a benchmark sets its own (as `make benchmarks` does): a driver that spawns its
+    # cells would otherwise record torch's default thread count in its machine record, not the cells' one
+    env.setdefault("OMP_NUM_THREADS", "1")
     failed = []
     for name in rest or list(present):
         t = time.perf_counter()

@@ -206,6 +206,9 @@ def main(argv=None) -> int:
         ap.error(f"unknown row {bad[0]}")
     bench = Benchmark("batch", code_paths=CODE_PATHS, caption=CAPTION, fresh=args.fresh, results=args.results,
                       command="python -m benchmarks run batch")
+    import torch
+
+    torch.set_num_threads(1)   # every job and process has one thread; the machine record says so
     if not args.render:
         import ray
 
