@@ -161,3 +161,25 @@ def test_every_map_preset_runs_two_steps_and_round_trips(limbs, name, tmp_path):
     again = na.load(pair.save(tmp_path / "p.npz"))
     uv = src.surface.sample_surface(50, seed=1).uv
     assert np.allclose(again.transfer_uv(uv), pair.transfer_uv(uv), atol=1e-6)
+
+
+def test_the_repair_of_the_worst_vertices_never_raises_the_energy_nor_folds(limbs):
+    """Same seed and fixed steps: the runs differ only by the repair after the vertex steps."""
+    (src, tgt), kp = limbs
+    cfg = dict(steps=20, refine_steps=15, batch_size=1024)
+    off = map_surfaces(src, tgt, kp, kp, pair_preset("fast", refine_repair_rounds=0, **cfg), seed=0).meta["metrics"]
+    on = map_surfaces(src, tgt, kp, kp, pair_preset("fast", refine_repair_rounds=5, **cfg), seed=0).meta["metrics"]
+    assert off["repair"]["sweeps"] == 0 and on["repair"]["sweeps"] >= 1 and on["repair"]["moved"] >= 1
+    # the repair only accepts moves that lower their ring's energy without a fold
+    assert on["vm_sd_mean"] <= off["vm_sd_mean"] * (1 + 1e-6)
+    assert on["vm_flipped_area"] <= off["vm_flipped_area"] + 1e-9
+    assert on["keypoint_error_rel"] == pytest.approx(off["keypoint_error_rel"], abs=1e-6)  # keypoint faces untouched
+    again = map_surfaces(src, tgt, kp, kp, pair_preset("fast", refine_repair_rounds=5, **cfg), seed=0).meta["metrics"]
+    assert again["vm_sd_mean"] == on["vm_sd_mean"] and again["repair"] == on["repair"]   # fixed steps: reproducible
+
+
+def test_repair_options_are_checked():
+    with pytest.raises(Exception, match="refine_repair_fraction"):
+        pair_preset("fast", refine_repair_fraction=1.0)
+    with pytest.raises(Exception, match="refine_repair_rounds"):
+        pair_preset("fast", refine_repair_rounds=-1)

@@ -253,6 +253,8 @@ def map_surfaces(src: NeuralSurfaceMap, tgt, kp_src: Optional[Keypoints], kp_tgt
     metrics = {**ours, "seconds": info["seconds"], "iterations": info["iterations"], "proxy": proxy,
                "eval_seconds": round(time.perf_counter() - t0, 3)}
     metrics["lr_reductions"] = info.get("lr_reductions", 0)
+    if "repair" in info:
+        metrics["repair"] = info["repair"]
     meta = {"config": asdict(cfg), "seed": seed, "metrics": metrics, "warnings": warnings, "history": info["history"],
             "events": info.get("events", []),
             "rotation": info["rotation"], "keypoints": {"constraints": int(P.shape[0]), "landmarks": int(Ls.shape[0])}}

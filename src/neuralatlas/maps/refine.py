@@ -21,6 +21,12 @@ the target mesh map), area-weighted, plus
 * the boundary (|H| = 1 on ∂Ω_S, and H inside Ω), keypoints λ_C Σ|H(P) − Q|² and the seam
   (both copies of a cut vertex land on one target point), as in the MLP stage.
 
+After the steps, a local repair (the last ``refine_repair_fraction`` of the stage's time, at most
+``refine_repair_rounds`` sweeps) moves the vertices of the worst faces one at a time to the best
+of a few candidate positions of its ring, when that lowers the ring's energy without a fold: the
+first-order steps leave a handful of near-degenerate image triangles that decide the mean
+(on teddy_1 → teddy_2, 7 of 25 658 faces above 10³).
+
 Each vertex's displacement is parameterised in units of the smallest altitude of its image
 triangles in Ω_T (δ_i = s_i z_i), so one Adam learning rate moves a vertex of a compressed
 leg and one of the belly by the same fraction of their triangles: without it a step that
@@ -50,6 +56,106 @@ def target_vertex_normals(surface) -> np.ndarray:
         np.add.at(acc, J[F[:, k]], fn)
     n = acc[J]
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+
+@torch.no_grad()
+def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, keypoint_faces=None,
+                           seconds: Optional[float] = None, rounds: int = 20, top: int = 100) -> dict:
+    """Local search on the vertices of the worst faces of the vertex map (in place on ``z``).
+
+    The vertex map's mean is decided by a handful of near-degenerate image triangles that the
+    global first-order steps leave behind. For each uncut source vertex u of the ``top`` faces with
+    the largest area-weighted energy (or a flip), candidate positions of u in Ω_T are tried (towards
+    the mean of its neighbours, and on rings of 0.05–1 × its altitude scale in 8 directions); the
+    one with the lowest area-weighted energy of u's ring, with no ring face flipped, replaces u if it
+    lowers that energy. Every copy of u in the cut mesh gets the same position (the seam stays
+    closed). Vertices on ∂Ω_S and of keypoint faces are left alone. ``rounds`` sweeps, or fewer
+    when ``seconds`` (None: no time limit, so a fixed-steps run stays reproducible) runs out.
+
+    Each accepted move lowers the energy of the faces it changes and unfolds or keeps unfolded
+    every one of them, so the total area-weighted energy never rises and no face is folded by it.
+    Returns ``moved`` (accepted moves), ``tried`` (vertices tried) and ``sweeps``.
+    """
+    from ..metrics.inter_surface import vertex_map_face_energy
+
+    t_end = time.perf_counter() + (float("inf") if seconds is None else seconds)
+    n_u = Vs.shape[0]
+    J = torch.as_tensor(ss.J, dtype=torch.long)
+    order = torch.argsort(J, stable=True)
+    counts = torch.bincount(J, minlength=n_u)
+    starts = torch.cumsum(counts, 0) - counts
+    fl = Fu.reshape(-1)
+    forder = torch.argsort(fl, stable=True)
+    fcounts = torch.bincount(fl, minlength=n_u)
+    fstarts = torch.cumsum(fcounts, 0) - fcounts
+    frozen = torch.zeros(n_u, dtype=torch.bool)
+    frozen[J[bnd]] = True
+    if keypoint_faces is not None:
+        frozen[J[keypoint_faces]] = True
+    ang = torch.arange(8, dtype=torch.float64) * (2 * np.pi / 8)
+    dirs = torch.stack([torch.cos(ang), torch.sin(ang)], 1)
+    moved, tried, sweeps = 0, 0, 0
+    for _ in range(rounds):
+        if time.perf_counter() > t_end or (sweeps and moved == moved_before):
+            break                      # out of time, or the last sweep moved nothing: it would not again
+        sweeps += 1
+        moved_before = moved
+        Qv = Q0 + z * scale
+        X, N, _ = image(Qv)
+        Xf, Nf = X[first].clone(), N[first].clone()
+        D, ratio, _ = vertex_map_face_energy(Vs, Fu, Xf, normals=Nf[Fu].sum(1), eps=1e-12)
+        D = torch.where(torch.isfinite(D), D, torch.full_like(D, 1e12))
+        score = w * D.clamp(max=1e12) + (ratio <= 0).double() * 1e3
+        worst = torch.argsort(score, descending=True)[:top]
+        verts = []
+        for f in worst.tolist():
+            for u in Fu[f].tolist():
+                if not frozen[u] and u not in verts:
+                    verts.append(u)
+        for u in verts:
+            if time.perf_counter() > t_end:
+                break
+            cs = order[starts[u]:starts[u] + counts[u]]
+            Qu = Qv[cs]
+            if (Qu - Qu[0]).abs().max() > 1e-9:
+                continue
+            R = forder[fstarts[u]:fstarts[u] + fcounts[u]] // 3
+            fr = Fu[R]
+            q0 = Qu[0]
+            nb = torch.unique(fr.reshape(-1))
+            nb = nb[nb != u]
+            qbar = Qv[first[nb]].mean(0)
+            h = float(scale[first[u], 0])
+            cand = torch.cat([q0 + torch.tensor([0.25, 0.5, 0.75, 1.0], dtype=torch.float64)[:, None] * (qbar - q0),
+                              (q0 + torch.tensor([0.05, 0.15, 0.4, 1.0], dtype=torch.float64)[:, None, None] * h
+                               * dirs[None]).reshape(-1, 2)])
+            cand = cand[cand.norm(dim=1) < 1.0 - 1e-9]
+            if len(cand) == 0:
+                continue
+            tried += 1
+            Xc, Nc, _ = image(cand)
+            C, r = len(cand), len(R)
+            Xi = Xf[fr].unsqueeze(0).repeat(C, 1, 1, 1)        # (C, r, 3, 3)
+            Ni = Nf[fr].unsqueeze(0).repeat(C, 1, 1, 1)
+            m = (fr == u)
+            Xi[:, m] = Xc[:, None].expand(C, int(m.sum()), 3)
+            Ni[:, m] = Nc[:, None].expand(C, int(m.sum()), 3)
+            Vsr = Vs[fr].unsqueeze(0).expand(C, r, 3, 3).reshape(-1, 3)
+            Ff = torch.arange(C * r * 3).reshape(-1, 3)
+            Dc, rc, _ = vertex_map_face_energy(Vsr, Ff, Xi.reshape(-1, 3), normals=Ni.sum(2).reshape(-1, 3), eps=1e-12)
+            Dc, rc = Dc.reshape(C, r), rc.reshape(C, r)
+            Lc = torch.where((rc > 0).all(1) & torch.isfinite(Dc).all(1), (w[R][None] * Dc).sum(1),
+                             torch.full((C,), float("inf"), dtype=torch.float64))
+            L0 = float((w[R] * D[R]).sum()) if bool((ratio[R] > 0).all()) else float("inf")
+            k = int(torch.argmin(Lc))
+            if float(Lc[k]) < L0:
+                q = cand[k]
+                z[cs] = (q[None] - Q0[cs]) / scale[cs]
+                Qv[cs] = q
+                Xf[u], Nf[u] = Xc[k], Nc[k]
+                D[R], ratio[R] = Dc[k], rc[k]
+                moved += 1
+    return {"moved": moved, "tried": tried, "sweeps": sweeps}
 
 
 def _face_uv_inverse(F: np.ndarray, UV: np.ndarray) -> np.ndarray:
@@ -186,7 +292,9 @@ def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budg
     # the fold barrier's threshold: 5 % of the face's starting area ratio (of its size where it starts flipped)
     tau = 0.05 * r0.abs().clamp_min(1e-3 * float(r0.abs().median()) + 1e-300)
     opt = torch.optim.Adam([z], lr=cfg.refine_lr)
-    budget = StepBudget(steps=steps, budget_s=budget_s, final_ratio=cfg.lr_final_ratio)
+    # the last ``refine_repair_fraction`` of the stage's time goes to the local repair of the worst vertices
+    repair_s = None if steps is not None else cfg.refine_repair_fraction * budget_s
+    budget = StepBudget(steps=steps, budget_s=budget_s - (repair_s or 0.0), final_ratio=cfg.lr_final_ratio)
     guard = StepGuard([z], opt)
     t0 = time.perf_counter()
     step, history = 0, []
@@ -227,7 +335,12 @@ def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budg
             with torch.no_grad():
                 H.dQ.copy_((z * scale).float())
             callback(step, H, loss=float(loss.detach()))
+    repair = {"moved": 0, "tried": 0, "sweeps": 0}
+    if cfg.refine_repair_rounds > 0 and (repair_s is None or repair_s > 0):
+        repair = _repair_worst_vertices(z.detach(), Q0, scale, image, Vs, Fu, first, w, ss, bnd,
+                                        keypoint_faces=FP.reshape(-1) if len(P) else None,
+                                        seconds=repair_s, rounds=cfg.refine_repair_rounds)
     with torch.no_grad():
         H.dQ.copy_((z * scale).float())
-    return H, {"iterations": step, "seconds": round(time.perf_counter() - t0, 3), "history": history,
+    return H, {"repair": repair, "iterations": step, "seconds": round(time.perf_counter() - t0, 3), "history": history,
                "events": guard.events, "lr_reductions": guard.reductions}

@@ -101,12 +101,20 @@ class PairConfig:
     refine_steps: Optional[int] = None
     refine_lr: float = 0.05  # in units of each vertex's smallest incident altitude
     refine_fold_weight: float = 10.0
+    # the local repair of the worst vertices at the end of the vertex stage (ours): its share of the
+    # stage's time and its most sweeps (the only limit when the steps are fixed)
+    refine_repair_fraction: float = 0.15
+    refine_repair_rounds: int = 20
 
     def __post_init__(self):
         if self.energy not in ("iso", "conf"):
             raise NeuralAtlasError(f"unknown energy {self.energy!r}; choose iso or conf")
         if not 0.0 <= self.refine_fraction < 1.0:
             raise NeuralAtlasError(f"refine_fraction must lie in [0, 1), got {self.refine_fraction}")
+        if not 0.0 <= self.refine_repair_fraction < 1.0:
+            raise NeuralAtlasError(f"refine_repair_fraction must lie in [0, 1), got {self.refine_repair_fraction}")
+        if self.refine_repair_rounds < 0:
+            raise NeuralAtlasError(f"refine_repair_rounds must be >= 0, got {self.refine_repair_rounds}")
         if self.jacobians not in ("fitted", "mesh"):
             raise NeuralAtlasError(f"unknown jacobians {self.jacobians!r}; choose fitted or mesh")
 
@@ -294,9 +302,11 @@ def optimize_pair(src, tgt, P: np.ndarray, Q: np.ndarray, config: Optional[PairC
         history += [{**h, "step": iterations + h["step"]} for h in rinfo["history"]]
         events += [{**e, "stage": "vertices"} for e in rinfo["events"]]
         reductions += rinfo["lr_reductions"]
+        repair = rinfo["repair"]
         iterations += rinfo["iterations"]
     return H, {"iterations": iterations, "seconds": round(time.perf_counter() - t0, 3), "history": history,
-               "rotation": R.tolist(), "config": asdict(cfg), "events": events, "lr_reductions": reductions}
+               "rotation": R.tolist(), "config": asdict(cfg), "events": events, "lr_reductions": reductions,
+               **({"repair": repair} if refine else {})}
 
 
 def _distortion_figures(M: torch.Tensor, valid: torch.Tensor) -> dict:
