@@ -163,16 +163,33 @@ def test_every_map_preset_runs_two_steps_and_round_trips(limbs, name, tmp_path):
     assert np.allclose(again.transfer_uv(uv), pair.transfer_uv(uv), atol=1e-6)
 
 
-def test_the_repair_of_the_worst_vertices_never_raises_the_energy_nor_folds(limbs):
+def _seam_gap(pair, src, tgt) -> float:
+    """Largest distance between the target images of two copies of one source vertex."""
+    ss = src.surface
+    X = tgt.surface.points_of_uv(np.clip(pair.transfer_uv(ss.UV), -1, 1) * (1 - 1e-9))
+    first = np.full(int(ss.J.max()) + 1, -1)
+    first[ss.J[::-1]] = np.arange(len(ss.J))[::-1]
+    return float(np.linalg.norm(X - X[first[ss.J]], axis=1).max())
+
+
+def test_the_repair_of_the_worst_vertices_never_folds_more_nor_raises_the_energy_for_nothing(limbs):
     """Same seed and fixed steps: the runs differ only by the repair after the vertex steps."""
     (src, tgt), kp = limbs
     cfg = dict(steps=20, refine_steps=15, batch_size=1024)
-    off = map_surfaces(src, tgt, kp, kp, pair_preset("fast", refine_repair_rounds=0, **cfg), seed=0).meta["metrics"]
-    on = map_surfaces(src, tgt, kp, kp, pair_preset("fast", refine_repair_rounds=5, **cfg), seed=0).meta["metrics"]
+    p_off = map_surfaces(src, tgt, kp, kp, pair_preset("fast", refine_repair_rounds=0, **cfg), seed=0)
+    p_on = map_surfaces(src, tgt, kp, kp, pair_preset("fast", refine_repair_rounds=5, **cfg), seed=0)
+    off, on = p_off.meta["metrics"], p_on.meta["metrics"]
+    # the seam stays closed: copies of a cut vertex (slid along ∂Ω_T when on the cut) keep one image
+    assert _seam_gap(p_on, src, tgt) <= _seam_gap(p_off, src, tgt) + 1e-3 * src.surface.bbox_diagonal_input
     assert off["repair"]["sweeps"] == 0 and on["repair"]["sweeps"] >= 1 and on["repair"]["moved"] >= 1
-    # the repair only accepts moves that lower their ring's energy without a fold
-    assert on["vm_sd_mean"] <= off["vm_sd_mean"] * (1 + 1e-6)
+    assert on["repair"]["slid"] >= 1      # vertices of the cut moved too, so the seam check below bites
+    # every accepted move folds less of its ring, or as much at a lower energy: the folded area
+    # never grows, and the mean grows only when some fold was undone
     assert on["vm_flipped_area"] <= off["vm_flipped_area"] + 1e-9
+    if on["repair"]["unfolded"] == 0:
+        assert on["vm_sd_mean"] <= off["vm_sd_mean"] * (1 + 1e-6)
+    else:
+        assert on["vm_flipped_area"] < off["vm_flipped_area"]
     assert on["keypoint_error_rel"] == pytest.approx(off["keypoint_error_rel"], abs=1e-6)  # keypoint faces untouched
     again = map_surfaces(src, tgt, kp, kp, pair_preset("fast", refine_repair_rounds=5, **cfg), seed=0).meta["metrics"]
     assert again["vm_sd_mean"] == on["vm_sd_mean"] and again["repair"] == on["repair"]   # fixed steps: reproducible

@@ -22,10 +22,10 @@ the target mesh map), area-weighted, plus
   (both copies of a cut vertex land on one target point), as in the MLP stage.
 
 After the steps, a local repair (the last ``refine_repair_fraction`` of the stage's time, at most
-``refine_repair_rounds`` sweeps) moves the vertices of the worst faces one at a time to the best
-of a few candidate positions of its ring, when that lowers the ring's energy without a fold: the
-first-order steps leave a handful of near-degenerate image triangles that decide the mean
-(on teddy_1 → teddy_2, 7 of 25 658 faces above 10³).
+``refine_repair_rounds`` sweeps) moves the vertices of the folded and the worst faces one at a
+time to the best of a few candidate positions of its ring, when that folds less of the ring or
+folds no more and lowers its energy: the first-order steps leave a handful of near-degenerate
+image triangles that decide the mean (on teddy_1 → teddy_2, 7 of 25 658 faces above 10³).
 
 Each vertex's displacement is parameterised in units of the smallest altitude of its image
 triangles in Ω_T (δ_i = s_i z_i), so one Adam learning rate moves a vertex of a compressed
@@ -60,21 +60,34 @@ def target_vertex_normals(surface) -> np.ndarray:
 
 @torch.no_grad()
 def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, keypoint_faces=None,
-                           seconds: Optional[float] = None, rounds: int = 20, top: int = 100) -> dict:
+                           seconds: Optional[float] = None, rounds: int = 20, top: int = 100,
+                           max_faces: int = 2000, cap_factor: float = 25.0,
+                           move_boundary: bool = True) -> dict:
     """Local search on the vertices of the worst faces of the vertex map (in place on ``z``).
 
-    The vertex map's mean is decided by a handful of near-degenerate image triangles that the
-    global first-order steps leave behind. For each uncut source vertex u of the ``top`` faces with
-    the largest area-weighted energy (or a flip), candidate positions of u in Ω_T are tried (towards
-    the mean of its neighbours, and on rings of 0.05–1 × its altitude scale in 8 directions); the
-    one with the lowest area-weighted energy of u's ring, with no ring face flipped, replaces u if it
-    lowers that energy. Every copy of u in the cut mesh gets the same position (the seam stays
-    closed). Vertices on ∂Ω_S and of keypoint faces are left alone. ``rounds`` sweeps, or fewer
-    when ``seconds`` (None: no time limit, so a fixed-steps run stays reproducible) runs out.
+    The vertex map's mean is decided by a handful of near-degenerate image triangles that the global
+    first-order steps leave behind. Each sweep takes every folded face and the ``top`` faces with
+    the largest area-weighted energy (at most ``max_faces`` in all); for each uncut source vertex u
+    of those, candidate positions of u in Ω_T are tried: towards the mean of its neighbours, and on
+    rings in 8 directions of 0.05–1 × its altitude scale (the smallest altitude of its starting
+    image triangles) and of 0.1–0.6 × the mean distance to its neighbours in Ω_T (the ring's size:
+    around a sliver the altitude alone gives steps too small to leave it). A candidate is judged by
+    its ring's (folded area, area-weighted energy), compared in that order: the best one replaces u
+    when it folds less area than u's position and leaves no unfolded face of the ring above
+    ``cap_factor`` × the median face energy (or the ring's worst before, if higher: an unfold into a
+    sliver costs the mean more than the fold did), or when it folds no more and has a lower energy.
+    Every copy of u in the cut mesh at u's position moves with it; a vertex on ∂Ω_S (the source's
+    cut) slides along ∂Ω_T by fractions of its ring's size instead, and its copies on the other side
+    of the target's cut follow to the point of ∂Ω_T with the same image (the move is dropped if none
+    is within a quarter of the step): the seam stays closed. With ``move_boundary`` False those
+    vertices stay. Vertices of keypoint faces are left alone. ``rounds`` sweeps, fewer when one
+    moves nothing or when ``seconds`` (None: no time limit, so a fixed-steps run stays reproducible)
+    runs out.
 
-    Each accepted move lowers the energy of the faces it changes and unfolds or keeps unfolded
-    every one of them, so the total area-weighted energy never rises and no face is folded by it.
-    Returns ``moved`` (accepted moves), ``tried`` (vertices tried) and ``sweeps``.
+    An accepted move never increases the folded area of the faces it changes and lowers their
+    energy unless it unfolds some of them, so the folded area of the map never grows.
+    Returns ``moved`` (accepted moves), ``unfolded`` (of them, moves that reduced a ring's folded
+    area), ``slid`` (of them, moves along ∂Ω_T), ``tried`` (vertices tried) and ``sweeps``.
     """
     from ..metrics.inter_surface import vertex_map_face_energy
 
@@ -89,14 +102,20 @@ def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, ke
     fcounts = torch.bincount(fl, minlength=n_u)
     fstarts = torch.cumsum(fcounts, 0) - fcounts
     frozen = torch.zeros(n_u, dtype=torch.bool)
-    frozen[J[bnd]] = True
+    on_bnd = torch.zeros(n_u, dtype=torch.bool)
+    on_bnd[J[bnd]] = True
+    frozen |= on_bnd & (not move_boundary)
     if keypoint_faces is not None:
         frozen[J[keypoint_faces]] = True
     ang = torch.arange(8, dtype=torch.float64) * (2 * np.pi / 8)
     dirs = torch.stack([torch.cos(ang), torch.sin(ang)], 1)
-    moved, tried, sweeps = 0, 0, 0
+    toward = torch.tensor([0.25, 0.5, 0.75, 1.0], dtype=torch.float64)[:, None]
+    by_alt = torch.tensor([0.05, 0.15, 0.4, 1.0], dtype=torch.float64)[:, None, None]
+    by_ring = torch.tensor([0.1, 0.3, 0.6], dtype=torch.float64)[:, None, None]
+    by_slide = torch.tensor([0.02, 0.05, 0.1, 0.2, 0.4], dtype=torch.float64)
+    moved, unfolded, slid, tried, sweeps, moved_before = 0, 0, 0, 0, 0, -1
     for _ in range(rounds):
-        if time.perf_counter() > t_end or (sweeps and moved == moved_before):
+        if time.perf_counter() > t_end or moved == moved_before:
             break                      # out of time, or the last sweep moved nothing: it would not again
         sweeps += 1
         moved_before = moved
@@ -104,32 +123,43 @@ def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, ke
         X, N, _ = image(Qv)
         Xf, Nf = X[first].clone(), N[first].clone()
         D, ratio, _ = vertex_map_face_energy(Vs, Fu, Xf, normals=Nf[Fu].sum(1), eps=1e-12)
-        D = torch.where(torch.isfinite(D), D, torch.full_like(D, 1e12))
-        score = w * D.clamp(max=1e12) + (ratio <= 0).double() * 1e3
-        worst = torch.argsort(score, descending=True)[:top]
+        D = torch.where(torch.isfinite(D), D, torch.full_like(D, 1e12)).clamp(max=1e12)
+        folded = ratio <= 0
+        score = w * D + folded.double() * 1e3
+        cap = cap_factor * float(D[~folded].median()) if bool((~folded).any()) else float("inf")
+        n_pick = min(max_faces, int(folded.sum()) + top)
+        worst = torch.argsort(score, descending=True)[:n_pick]
         verts = []
+        seen = set()
         for f in worst.tolist():
             for u in Fu[f].tolist():
-                if not frozen[u] and u not in verts:
+                if not frozen[u] and u not in seen:
+                    seen.add(u)
                     verts.append(u)
         for u in verts:
             if time.perf_counter() > t_end:
                 break
-            cs = order[starts[u]:starts[u] + counts[u]]
-            Qu = Qv[cs]
-            if (Qu - Qu[0]).abs().max() > 1e-9:
-                continue
+            q0 = Qv[first[u]]
+            cs_all = order[starts[u]:starts[u] + counts[u]]
+            here = (Qv[cs_all] - q0).abs().max(1).values <= 1e-9
+            cs, others = cs_all[here], cs_all[~here]                  # the copies at u's position, the rest
             R = forder[fstarts[u]:fstarts[u] + fcounts[u]] // 3
             fr = Fu[R]
-            q0 = Qu[0]
             nb = torch.unique(fr.reshape(-1))
             nb = nb[nb != u]
-            qbar = Qv[first[nb]].mean(0)
+            Qn = Qv[first[nb]]
             h = float(scale[first[u], 0])
-            cand = torch.cat([q0 + torch.tensor([0.25, 0.5, 0.75, 1.0], dtype=torch.float64)[:, None] * (qbar - q0),
-                              (q0 + torch.tensor([0.05, 0.15, 0.4, 1.0], dtype=torch.float64)[:, None, None] * h
-                               * dirs[None]).reshape(-1, 2)])
-            cand = cand[cand.norm(dim=1) < 1.0 - 1e-9]
+            ring = float((Qn - q0).norm(dim=1).mean())
+            if on_bnd[u]:
+                # on ∂Ω_S: slide along ∂Ω_T (the target's cut), both ways, by fractions of the ring
+                rad = min(float(q0.norm()), 1.0)
+                th = torch.atan2(q0[1], q0[0]) + torch.cat([by_slide, -by_slide]) * ring / max(rad, 1e-12)
+                cand = rad * torch.stack([torch.cos(th), torch.sin(th)], 1)
+            else:
+                cand = torch.cat([q0 + toward * (Qn.mean(0) - q0),
+                                  (q0 + by_alt * h * dirs[None]).reshape(-1, 2),
+                                  (q0 + by_ring * ring * dirs[None]).reshape(-1, 2)])
+                cand = cand[cand.norm(dim=1) < 1.0 - 1e-9]
             if len(cand) == 0:
                 continue
             tried += 1
@@ -143,19 +173,56 @@ def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, ke
             Vsr = Vs[fr].unsqueeze(0).expand(C, r, 3, 3).reshape(-1, 3)
             Ff = torch.arange(C * r * 3).reshape(-1, 3)
             Dc, rc, _ = vertex_map_face_energy(Vsr, Ff, Xi.reshape(-1, 3), normals=Ni.sum(2).reshape(-1, 3), eps=1e-12)
-            Dc, rc = Dc.reshape(C, r), rc.reshape(C, r)
-            Lc = torch.where((rc > 0).all(1) & torch.isfinite(Dc).all(1), (w[R][None] * Dc).sum(1),
-                             torch.full((C,), float("inf"), dtype=torch.float64))
-            L0 = float((w[R] * D[R]).sum()) if bool((ratio[R] > 0).all()) else float("inf")
-            k = int(torch.argmin(Lc))
-            if float(Lc[k]) < L0:
+            Dc = torch.where(torch.isfinite(Dc), Dc, torch.full_like(Dc, 1e12)).clamp(max=1e12).reshape(C, r)
+            rc = rc.reshape(C, r)
+            Fc = ((rc <= 0).double() * w[R][None]).sum(1)       # folded area of the ring per candidate
+            Ec = (w[R][None] * Dc).sum(1)
+            F0 = float((folded[R].double() * w[R]).sum())
+            E0 = float((w[R] * D[R]).sum())
+            # admissible: folds less and leaves no unfolded face above the cap (an unfolded sliver
+            # costs the mean more than the fold did), or folds no more and lowers the energy;
+            # of those the least folded area first, then the least energy
+            worst_c = Dc.masked_fill(rc <= 0, 0.0).max(1).values
+            nf = ~folded[R]
+            lim = max(cap, float(D[R][nf].max()) if bool(nf.any()) else 0.0)
+            ok = ((Fc < F0) & (worst_c <= lim)) | ((Fc <= F0) & (Ec < E0))
+            if not bool(ok.any()):
+                continue
+            Fm = Fc.masked_fill(~ok, float("inf"))
+            k = int(torch.argmin(Ec.masked_fill(~ok | (Fm > Fm.min()), float("inf"))))
+            fk = float(Fc[k])
+            moves = []
+            if len(others):
+                # the copies on the other side of the target's cut follow along ∂Ω_T: each to the
+                # point of a short arc around it whose image is nearest to u's new image
+                step = float((Xc[k] - Xf[u]).norm())
+                for c in others.tolist():
+                    qc = Qv[c]
+                    rc_ = min(float(qc.norm()), 1.0)
+                    dth = 3.0 * float((cand[k] - q0).norm()) / max(rc_, 1e-12)
+                    th = torch.atan2(qc[1], qc[0]) + torch.linspace(-dth, dth, 61, dtype=torch.float64)
+                    arc = rc_ * torch.stack([torch.cos(th), torch.sin(th)], 1)
+                    Xa, _, _ = image(arc)
+                    j = int(torch.argmin((Xa - Xc[k]).norm(dim=1)))
+                    if float((Xa[j] - Xc[k]).norm()) > 0.25 * step + 1e-12:
+                        break
+                    moves.append((c, arc[j]))
+                if len(moves) < len(others):
+                    continue                   # the seam could not stay closed: leave u
+            if True:
                 q = cand[k]
+                for c, qc in moves:
+                    z[c] = (qc - Q0[c]) / scale[c]
+                    Qv[c] = qc
                 z[cs] = (q[None] - Q0[cs]) / scale[cs]
                 Qv[cs] = q
                 Xf[u], Nf[u] = Xc[k], Nc[k]
                 D[R], ratio[R] = Dc[k], rc[k]
+                folded[R] = rc[k] <= 0
                 moved += 1
-    return {"moved": moved, "tried": tried, "sweeps": sweeps}
+                unfolded += int(fk < F0)
+                slid += int(on_bnd[u])
+    return {"moved": moved, "unfolded": unfolded, "slid": slid, "tried": tried, "sweeps": sweeps}
 
 
 def _face_uv_inverse(F: np.ndarray, UV: np.ndarray) -> np.ndarray:
