@@ -163,13 +163,16 @@ def test_every_map_preset_runs_two_steps_and_round_trips(limbs, name, tmp_path):
     assert np.allclose(again.transfer_uv(uv), pair.transfer_uv(uv), atol=1e-6)
 
 
-def _seam_gap(pair, src, tgt) -> float:
-    """Largest distance between the target images of two copies of one source vertex."""
+def _seam_gaps(pair, src, tgt) -> np.ndarray:
+    """(#Vcut,): distance of each cut-mesh vertex's target image from its first copy's (0 off the seam)."""
     ss = src.surface
-    X = tgt.surface.points_of_uv(np.clip(pair.transfer_uv(ss.UV), -1, 1) * (1 - 1e-9))
+    q = pair.transfer_uv(ss.UV)
+    r = np.linalg.norm(q, axis=1, keepdims=True)
+    q = np.where(r > 1, q / np.maximum(r, 1e-12), q) * (1 - 1e-9)     # onto the disk, as transfer does
+    X = tgt.surface.points_of_uv(q)
     first = np.full(int(ss.J.max()) + 1, -1)
     first[ss.J[::-1]] = np.arange(len(ss.J))[::-1]
-    return float(np.linalg.norm(X - X[first[ss.J]], axis=1).max())
+    return np.linalg.norm(X - X[first[ss.J]], axis=1)
 
 
 def test_the_repair_of_the_worst_vertices_never_folds_more_nor_raises_the_energy_for_nothing(limbs):
@@ -180,12 +183,14 @@ def test_the_repair_of_the_worst_vertices_never_folds_more_nor_raises_the_energy
     p_on = map_surfaces(src, tgt, kp, kp, pair_preset("fast", refine_repair_rounds=5, **cfg), seed=0)
     off, on = p_off.meta["metrics"], p_on.meta["metrics"]
     # the seam stays closed: copies of a cut vertex (slid along ∂Ω_T when on the cut) keep one image
-    assert _seam_gap(p_on, src, tgt) <= _seam_gap(p_off, src, tgt) + 1e-3 * src.surface.bbox_diagonal_input
     assert off["repair"]["sweeps"] == 0 and on["repair"]["sweeps"] >= 1 and on["repair"]["moved"] >= 1
-    assert on["repair"]["slid"] >= 1      # vertices of the cut moved too, so the seam check below bites
+    assert on["repair"]["slid"] >= 1      # vertices of the cut moved too, so the seam check bites
+    diag = float(np.linalg.norm(np.ptp(tgt.surface.V, axis=0)))       # the target's normalised units
+    assert np.all(_seam_gaps(p_on, src, tgt) <= _seam_gaps(p_off, src, tgt) + 1e-3 * diag)
     # every accepted move folds less of its ring, or as much at a lower energy: the folded area
     # never grows, and the mean grows only when some fold was undone
     assert on["vm_flipped_area"] <= off["vm_flipped_area"] + 1e-9
+    assert on["vm_collapsed_area"] <= off["vm_collapsed_area"] + 1e-9
     if on["repair"]["unfolded"] == 0:
         assert on["vm_sd_mean"] <= off["vm_sd_mean"] * (1 + 1e-6)
     else:

@@ -62,30 +62,33 @@ def target_vertex_normals(surface) -> np.ndarray:
 def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, keypoint_faces=None,
                            seconds: Optional[float] = None, rounds: int = 20, top: int = 100,
                            max_faces: int = 2000, cap_factor: float = 25.0,
-                           move_boundary: bool = True) -> dict:
+                           move_boundary: bool = True, collapse_ratio: float = 1e-4) -> dict:
     """Local search on the vertices of the worst faces of the vertex map (in place on ``z``).
 
     The vertex map's mean is decided by a handful of near-degenerate image triangles that the global
-    first-order steps leave behind. Each sweep takes every folded face and the ``top`` faces with
-    the largest area-weighted energy (at most ``max_faces`` in all); for each uncut source vertex u
-    of those, candidate positions of u in Ω_T are tried: towards the mean of its neighbours, and on
-    rings in 8 directions of 0.05–1 × its altitude scale (the smallest altitude of its starting
-    image triangles) and of 0.1–0.6 × the mean distance to its neighbours in Ω_T (the ring's size:
-    around a sliver the altitude alone gives steps too small to leave it). A candidate is judged by
-    its ring's (folded area, area-weighted energy), compared in that order: the best one replaces u
-    when it folds less area than u's position and leaves no unfolded face of the ring above
-    ``cap_factor`` × the median face energy (or the ring's worst before, if higher: an unfold into a
-    sliver costs the mean more than the fold did), or when it folds no more and has a lower energy.
-    Every copy of u in the cut mesh at u's position moves with it; a vertex on ∂Ω_S (the source's
-    cut) slides along ∂Ω_T by fractions of its ring's size instead, and its copies on the other side
-    of the target's cut follow to the point of ∂Ω_T with the same image (the move is dropped if none
-    is within a quarter of the step): the seam stays closed. With ``move_boundary`` False those
-    vertices stay. Vertices of keypoint faces are left alone. ``rounds`` sweeps, fewer when one
-    moves nothing or when ``seconds`` (None: no time limit, so a fixed-steps run stays reproducible)
-    runs out.
+    first-order steps leave behind. Each sweep takes every folded face and then the ``top`` faces
+    with the largest area-weighted energy (at most ``max_faces`` in all); for each uncut source
+    vertex u of those, candidate positions of u in Ω_T are tried: towards the mean of its
+    neighbours, and on rings in 8 directions of 0.05–1 × its altitude scale (the smallest altitude
+    of its starting image triangles) and of 0.1–0.6 × the mean distance to its neighbours in Ω_T
+    (the ring's size, measured in the cut mesh around u's first copy: around a sliver the altitude
+    alone gives steps too small to leave it). A candidate is judged by its ring's (folded area,
+    area-weighted energy), compared in that order: the best one replaces u when it folds less area
+    than u's position and leaves no unfolded face of the ring above ``cap_factor`` × the median face
+    energy (or the ring's worst before, if higher: an unfold into a sliver costs the mean more than
+    the fold did), or when it folds no more and has a lower energy; in both cases the flipped and
+    the collapsed area as :func:`~neuralatlas.metrics.vertex_map_distortion` counts them
+    (``collapse_ratio``) must not grow. Every copy of u in the cut mesh at u's position moves with
+    it. A vertex on ∂Ω_S (the source's cut) slides instead along the circle through it (∂Ω_T, the
+    target's cut) by fractions of its ring's size, and its copies elsewhere in Ω_T (across the
+    target's cut) follow along theirs to the point whose image is nearest its new one; the move is
+    dropped if that opens the seam by more than 2 % of the step beyond its present gap. With
+    ``move_boundary`` False those vertices stay. Vertices of keypoint faces are left alone.
+    ``rounds`` sweeps, fewer when one moves nothing or when ``seconds`` (None: no time limit, so a
+    fixed-steps run stays reproducible) runs out.
 
-    An accepted move never increases the folded area of the faces it changes and lowers their
-    energy unless it unfolds some of them, so the folded area of the map never grows.
+    An accepted move never increases the folded area of the faces it changes and lowers their energy
+    unless it unfolds some of them, so the folded area of the map never grows.
     Returns ``moved`` (accepted moves), ``unfolded`` (of them, moves that reduced a ring's folded
     area), ``slid`` (of them, moves along ∂Ω_T), ``tried`` (vertices tried) and ``sweeps``.
     """
@@ -101,6 +104,13 @@ def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, ke
     forder = torch.argsort(fl, stable=True)
     fcounts = torch.bincount(fl, minlength=n_u)
     fstarts = torch.cumsum(fcounts, 0) - fcounts
+    # faces of the cut mesh around each cut vertex: a ring's size is measured on the copy's own side of
+    # the cut (the first copies of an uncut vertex's neighbours can lie across Ω_T)
+    Fcut = torch.as_tensor(ss.F, dtype=torch.long)
+    cfl = Fcut.reshape(-1)
+    cforder = torch.argsort(cfl, stable=True)
+    cfcounts = torch.bincount(cfl, minlength=len(J))
+    cfstarts = torch.cumsum(cfcounts, 0) - cfcounts
     frozen = torch.zeros(n_u, dtype=torch.bool)
     on_bnd = torch.zeros(n_u, dtype=torch.bool)
     on_bnd[J[bnd]] = True
@@ -125,7 +135,7 @@ def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, ke
         D, ratio, _ = vertex_map_face_energy(Vs, Fu, Xf, normals=Nf[Fu].sum(1), eps=1e-12)
         D = torch.where(torch.isfinite(D), D, torch.full_like(D, 1e12)).clamp(max=1e12)
         folded = ratio <= 0
-        score = w * D + folded.double() * 1e3
+        score = torch.where(folded, torch.full_like(D, float("inf")), w * D)     # every folded face first
         cap = cap_factor * float(D[~folded].median()) if bool((~folded).any()) else float("inf")
         n_pick = min(max_faces, int(folded.sum()) + top)
         worst = torch.argsort(score, descending=True)[:n_pick]
@@ -139,19 +149,20 @@ def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, ke
         for u in verts:
             if time.perf_counter() > t_end:
                 break
-            q0 = Qv[first[u]]
+            i0 = int(first[u])
+            q0 = Qv[i0]
             cs_all = order[starts[u]:starts[u] + counts[u]]
-            here = (Qv[cs_all] - q0).abs().max(1).values <= 1e-9
+            here = (Qv[cs_all] - q0).abs().max(1).values <= 1e-6
             cs, others = cs_all[here], cs_all[~here]                  # the copies at u's position, the rest
             R = forder[fstarts[u]:fstarts[u] + fcounts[u]] // 3
             fr = Fu[R]
-            nb = torch.unique(fr.reshape(-1))
-            nb = nb[nb != u]
-            Qn = Qv[first[nb]]
+            nbc = torch.unique(Fcut[cforder[cfstarts[i0]:cfstarts[i0] + cfcounts[i0]] // 3].reshape(-1))
+            Qn = Qv[nbc[nbc != i0]]
             h = float(scale[first[u], 0])
             ring = float((Qn - q0).norm(dim=1).mean())
             if on_bnd[u]:
-                # on ∂Ω_S: slide along ∂Ω_T (the target's cut), both ways, by fractions of the ring
+                # on ∂Ω_S: slide along the circle through it (∂Ω_T, the target's cut, where |q0| = 1),
+                # both ways, by fractions of the ring
                 rad = min(float(q0.norm()), 1.0)
                 th = torch.atan2(q0[1], q0[0]) + torch.cat([by_slide, -by_slide]) * ring / max(rad, 1e-12)
                 cand = rad * torch.stack([torch.cos(th), torch.sin(th)], 1)
@@ -179,6 +190,14 @@ def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, ke
             Ec = (w[R][None] * Dc).sum(1)
             F0 = float((folded[R].double() * w[R]).sum())
             E0 = float((w[R] * D[R]).sum())
+            # as the reported measure counts them (vertex_map_distortion): flipped faces that did not
+            # collapse, and collapsed ones; neither may grow (un-collapsing a folded face keeps Fc and
+            # lowers Ec, but adds to the reported flipped area)
+            flip_c = (((rc < 0) & (rc.abs() >= collapse_ratio)).double() * w[R][None]).sum(1)
+            col_c = ((rc.abs() < collapse_ratio).double() * w[R][None]).sum(1)
+            r0 = ratio[R]
+            flip_0 = float((((r0 < 0) & (r0.abs() >= collapse_ratio)).double() * w[R]).sum())
+            col_0 = float(((r0.abs() < collapse_ratio).double() * w[R]).sum())
             # admissible: folds less and leaves no unfolded face above the cap (an unfolded sliver
             # costs the mean more than the fold did), or folds no more and lowers the energy;
             # of those the least folded area first, then the least energy
@@ -186,6 +205,7 @@ def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, ke
             nf = ~folded[R]
             lim = max(cap, float(D[R][nf].max()) if bool(nf.any()) else 0.0)
             ok = ((Fc < F0) & (worst_c <= lim)) | ((Fc <= F0) & (Ec < E0))
+            ok &= (flip_c <= flip_0 + 1e-15) & (col_c <= col_0 + 1e-15)
             if not bool(ok.any()):
                 continue
             Fm = Fc.masked_fill(~ok, float("inf"))
@@ -193,35 +213,42 @@ def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, ke
             fk = float(Fc[k])
             moves = []
             if len(others):
-                # the copies on the other side of the target's cut follow along ∂Ω_T: each to the
-                # point of a short arc around it whose image is nearest to u's new image
+                # the copies on the other side of the target's cut follow along their circle: each to
+                # the point of a short arc around it whose image is nearest to u's new image (a coarse
+                # then a fine grid); the move is dropped if that opens the seam by more than 2 % of
+                # the step beyond the copy's present gap
                 step = float((Xc[k] - Xf[u]).norm())
+                dq = float((cand[k] - q0).norm())
                 for c in others.tolist():
                     qc = Qv[c]
                     rc_ = min(float(qc.norm()), 1.0)
-                    dth = 3.0 * float((cand[k] - q0).norm()) / max(rc_, 1e-12)
-                    th = torch.atan2(qc[1], qc[0]) + torch.linspace(-dth, dth, 61, dtype=torch.float64)
-                    arc = rc_ * torch.stack([torch.cos(th), torch.sin(th)], 1)
-                    Xa, _, _ = image(arc)
-                    j = int(torch.argmin((Xa - Xc[k]).norm(dim=1)))
-                    if float((Xa[j] - Xc[k]).norm()) > 0.25 * step + 1e-12:
+                    th0 = float(torch.atan2(qc[1], qc[0]))
+                    g0 = float((image(qc[None])[0][0] - Xf[u]).norm())
+                    best, width = th0, 3.0 * dq / max(rc_, 1e-12)
+                    for _ in range(3):
+                        th = best + torch.linspace(-width, width, 31, dtype=torch.float64)
+                        arc = rc_ * torch.stack([torch.cos(th), torch.sin(th)], 1)
+                        Xa, _, _ = image(arc)
+                        dist = (Xa - Xc[k]).norm(dim=1)
+                        j = int(torch.argmin(dist))
+                        best, width = float(th[j]), 2.0 * width / 30
+                    if float(dist[j]) > g0 + 0.02 * step + 1e-12:
                         break
                     moves.append((c, arc[j]))
                 if len(moves) < len(others):
                     continue                   # the seam could not stay closed: leave u
-            if True:
-                q = cand[k]
-                for c, qc in moves:
-                    z[c] = (qc - Q0[c]) / scale[c]
-                    Qv[c] = qc
-                z[cs] = (q[None] - Q0[cs]) / scale[cs]
-                Qv[cs] = q
-                Xf[u], Nf[u] = Xc[k], Nc[k]
-                D[R], ratio[R] = Dc[k], rc[k]
-                folded[R] = rc[k] <= 0
-                moved += 1
-                unfolded += int(fk < F0)
-                slid += int(on_bnd[u])
+            q = cand[k]
+            for c, qc in moves:
+                z[c] = (qc - Q0[c]) / scale[c]
+                Qv[c] = qc
+            z[cs] = (q[None] - Q0[cs]) / scale[cs]
+            Qv[cs] = q
+            Xf[u], Nf[u] = Xc[k], Nc[k]
+            D[R], ratio[R] = Dc[k], rc[k]
+            folded[R] = rc[k] <= 0
+            moved += 1
+            unfolded += int(fk < F0)
+            slid += int(on_bnd[u])
     return {"moved": moved, "unfolded": unfolded, "slid": slid, "tried": tried, "sweeps": sweeps}
 
 
@@ -402,7 +429,7 @@ def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budg
             with torch.no_grad():
                 H.dQ.copy_((z * scale).float())
             callback(step, H, loss=float(loss.detach()))
-    repair = {"moved": 0, "tried": 0, "sweeps": 0}
+    repair = {"moved": 0, "unfolded": 0, "slid": 0, "tried": 0, "sweeps": 0}
     if cfg.refine_repair_rounds > 0 and (repair_s is None or repair_s > 0):
         repair = _repair_worst_vertices(z.detach(), Q0, scale, image, Vs, Fu, first, w, ss, bnd,
                                         keypoint_faces=FP.reshape(-1) if len(P) else None,
