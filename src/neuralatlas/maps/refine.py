@@ -83,9 +83,9 @@ def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, ke
     target's cut) by fractions of its ring's size, and its copies elsewhere in Ω_T (across the
     target's cut) follow along theirs to the point whose image is nearest its new one; the move is
     dropped if that opens the seam by more than 2 % of the step beyond its present gap. With
-    ``move_boundary`` False those vertices stay. Vertices of keypoint faces are left alone.
-    ``rounds`` sweeps, fewer when one moves nothing or when ``seconds`` (None: no time limit, so a
-    fixed-steps run stays reproducible) runs out.
+    ``move_boundary`` False those vertices stay. Vertices in ``keypoint_faces`` (cut-mesh ids) are
+    left alone. ``rounds`` sweeps, fewer when one moves nothing or when ``seconds`` (None: no time
+    limit, so a fixed-steps run stays reproducible) runs out.
 
     An accepted move never increases the folded area of the faces it changes and lowers their energy
     unless it unfolds some of them, so the folded area of the map never grows.
@@ -430,9 +430,11 @@ def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budg
                 H.dQ.copy_((z * scale).float())
             callback(step, H, loss=float(loss.detach()))
     repair = {"moved": 0, "unfolded": 0, "slid": 0, "tried": 0, "sweeps": 0}
+    # the repair keeps every vertex that carries a keypoint's weight (a keypoint given as a vertex
+    # id has weight 1 on that vertex alone: the other two vertices of its face are free to move)
     if cfg.refine_repair_rounds > 0 and (repair_s is None or repair_s > 0):
         repair = _repair_worst_vertices(z.detach(), Q0, scale, image, Vs, Fu, first, w, ss, bnd,
-                                        keypoint_faces=FP.reshape(-1) if len(P) else None,
+                                        keypoint_faces=FP[bP > 1e-9] if len(P) else None,
                                         seconds=repair_s, rounds=cfg.refine_repair_rounds)
     with torch.no_grad():
         H.dQ.copy_((z * scale).float())
