@@ -13,7 +13,7 @@ from neuralatlas.maps.pair import map_surfaces
 from neuralatlas.maps.planar import PlanarMapConfig, ResidualPlanarMap
 from neuralatlas.maps.refine import VertexRefinedMap
 from neuralatlas.maps.schedule import StepGuard
-from neuralatlas.maps.surface_to_surface import PAIR_PRESETS, CompositeMap, pair_preset
+from neuralatlas.maps.surface_to_surface import PAIR_PRESETS, CompositeMap, _clamped, pair_preset
 
 CUT = [0, 5, 11]
 
@@ -166,9 +166,7 @@ def test_every_map_preset_runs_two_steps_and_round_trips(limbs, name, tmp_path):
 def _seam_gaps(pair, src, tgt) -> np.ndarray:
     """(#Vcut,): distance of each cut-mesh vertex's target image from its first copy's (0 off the seam)."""
     ss = src.surface
-    q = pair.transfer_uv(ss.UV)
-    r = np.linalg.norm(q, axis=1, keepdims=True)
-    q = np.where(r > 1, q / np.maximum(r, 1e-12), q) * (1 - 1e-9)     # onto the disk, as transfer does
+    q = _clamped(torch.as_tensor(pair.transfer_uv(ss.UV))).numpy() * (1 - 1e-9)   # onto the disk, as transfer does
     X = tgt.surface.points_of_uv(q)
     first = np.full(int(ss.J.max()) + 1, -1)
     first[ss.J[::-1]] = np.arange(len(ss.J))[::-1]
@@ -182,9 +180,9 @@ def test_the_repair_of_the_worst_vertices_never_folds_more_nor_raises_the_energy
     p_off = map_surfaces(src, tgt, kp, kp, pair_preset("fast", refine_repair_rounds=0, **cfg), seed=0)
     p_on = map_surfaces(src, tgt, kp, kp, pair_preset("fast", refine_repair_rounds=5, **cfg), seed=0)
     off, on = p_off.meta["metrics"], p_on.meta["metrics"]
-    # the seam stays closed: copies of a cut vertex (slid along ∂Ω_T when on the cut) keep one image
     assert off["repair"]["sweeps"] == 0 and on["repair"]["sweeps"] >= 1 and on["repair"]["moved"] >= 1
     assert on["repair"]["slid"] >= 1      # vertices of the cut moved too, so the seam check bites
+    # the seam stays closed: copies of a cut vertex (slid along ∂Ω_T when on the cut) keep one image
     diag = float(np.linalg.norm(np.ptp(tgt.surface.V, axis=0)))       # the target's normalised units
     assert np.all(_seam_gaps(p_on, src, tgt) <= _seam_gaps(p_off, src, tgt) + 1e-3 * diag)
     # every accepted move folds less of its ring, or as much at a lower energy: the folded area
