@@ -7,9 +7,13 @@ Pairs (both shapes cut through the ``cut`` keypoints, the ``constraints`` are in
 keypoint constraints, every other keypoint is held out and only measured):
 
 * ``cow_spot``: cow → spot, keypoints picked once by geometry (benchmarks/data/cow.txt,
-  spot.txt: vertex indices, rows: front-left, front-right, back-left, back-right leg tip, muzzle, between the
-  horns, and three held-out points: tail end, top of the back, belly); cut through the six
-  constraint rows in the order ``map`` picks by default (``--cut-order auto``);
+  spot.txt: vertex indices in the OBJ files' own ``v`` order, rows: front-left, front-right, back-left,
+  back-right leg tip, muzzle, between the horns, and three held-out points: tail end, and the highest
+  and lowest midline points halfway between the front and back leg tips (top of the back, belly));
+  cut through the six constraint rows in the order ``map`` picks by default (``--cut-order auto``).
+  Until 18 December 2026 spot.txt held indices into trimesh's UV-split vertex list (3225 vertices,
+  not the file's 2930), so on spot every keypoint sat somewhere else and no map could be right;
+  the cow's "belly" sat between the front legs;
 * ``ant``: ant_1 → ant_2 (SHREC'07): cut through the nine extremities (antenna tips, leg tips,
   abdomen tip) in the ``auto`` order, head and thorax as interior constraints, the ten others
   (antenna bases, leg roots, thorax) held out. Until 18 December 2026 the ant was cut through six
@@ -35,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import hashlib
 import json
 import resource
 import subprocess
@@ -124,7 +129,11 @@ def _fitted(name: str, fit_budget: float):
     tmp = Path(tempfile.mkdtemp())
     for side in ("src", "tgt"):
         obj, vts = PAIRS[name][side]
-        path = CACHE / f"{name}_{side}_{fit_budget:.0f}_cut{'-'.join(map(str, cut))}.npz"
+        # the key names the cut keypoints' content, not only their rows: a corrected keypoint file
+        # must not reuse a fit cut through the old points
+        rows = "\n".join(_rows(vts)[i] for i in cut)
+        key = hashlib.sha1(rows.encode()).hexdigest()[:8]
+        path = CACHE / f"{name}_{side}_{fit_budget:.0f}_cut{'-'.join(map(str, cut))}_{key}.npz"
         if path.exists():
             m = NeuralSurfaceMap.load(path)
         else:
