@@ -11,7 +11,7 @@ the mean from faces above 50 and from 10–50, and how much of the flipped area 
 faces with a frozen vertex (cut or keypoint face). The run continues with "new". One JSON line
 per run is appended to ``--out``. A trial tool: the map table is ``map_benchmark.py``.
 """
-import argparse, functools, importlib.util, json, os, subprocess, sys, tempfile, time
+import argparse, functools, importlib.util, inspect, json, os, subprocess, sys, tempfile, time
 from pathlib import Path
 
 import numpy as np
@@ -79,14 +79,17 @@ def both(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, **kw):
     J = np.asarray(ss.J)
     v = np.zeros(Vs.shape[0], bool)
     v[J[bnd.numpy()]] = True
-    if kw.get("keypoint_faces") is not None:
-        v[J[kw["keypoint_faces"].numpy()]] = True
+    if kw.get("keypoint_vertices") is not None:
+        v[J[kw["keypoint_vertices"].numpy()]] = True
     frozen["v"] = v
     args = (Q0, scale, image, Vs, Fu, first, w)
     stats("none", z.clone(), *args, {}, 0)
     zo = z.clone()
+    kw_old = dict(kw)
+    if "keypoint_faces" in inspect.signature(old._repair_worst_vertices).parameters:
+        kw_old["keypoint_faces"] = kw_old.pop("keypoint_vertices", None)   # its name before session 9
     t = time.perf_counter()
-    io = old._repair_worst_vertices(zo, *args, ss, bnd, **kw)
+    io = old._repair_worst_vertices(zo, *args, ss, bnd, **kw_old)
     stats("old", zo, *args, io, time.perf_counter() - t)
     t = time.perf_counter()
     inew = NEW(z, *args, ss, bnd, **kw)

@@ -59,7 +59,15 @@ def target_vertex_normals(surface) -> np.ndarray:
 
 
 @torch.no_grad()
-def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, keypoint_faces=None,
+def _incidence(index: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """CSR incidence of ``index`` (#I) over ``n`` ids: ``order[starts[i]:starts[i] + counts[i]]`` are the
+    positions p with ``index[p] == i`` (ascending). Returns (order (#I,), starts (n,), counts (n,))."""
+    order = torch.argsort(index, stable=True)
+    counts = torch.bincount(index, minlength=n)
+    return order, torch.cumsum(counts, 0) - counts, counts
+
+
+def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, keypoint_vertices=None,
                            seconds: Optional[float] = None, rounds: int = 20, top: int = 100,
                            max_faces: int = 2000, cap_factor: float = 25.0,
                            move_boundary: bool = True, collapse_ratio: float = 1e-4) -> dict:
@@ -83,7 +91,7 @@ def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, ke
     target's cut) by fractions of its ring's size, and its copies elsewhere in Ω_T (across the
     target's cut) follow along theirs to the point whose image is nearest its new one; the move is
     dropped if that opens the seam by more than 2 % of the step beyond its present gap. With
-    ``move_boundary`` False those vertices stay. Vertices in ``keypoint_faces`` (cut-mesh ids) are
+    ``move_boundary`` False those vertices stay. Vertices in ``keypoint_vertices`` (cut-mesh ids) are
     left alone. ``rounds`` sweeps, fewer when one moves nothing or when ``seconds`` (None: no time
     limit, so a fixed-steps run stays reproducible) runs out.
 
@@ -97,26 +105,20 @@ def _repair_worst_vertices(z, Q0, scale, image, Vs, Fu, first, w, ss, bnd, *, ke
     t_end = time.perf_counter() + (float("inf") if seconds is None else seconds)
     n_u = Vs.shape[0]
     J = torch.as_tensor(ss.J, dtype=torch.long)
-    order = torch.argsort(J, stable=True)
-    counts = torch.bincount(J, minlength=n_u)
-    starts = torch.cumsum(counts, 0) - counts
+    order, starts, counts = _incidence(J, n_u)            # cut-mesh copies of each uncut vertex
     fl = Fu.reshape(-1)
-    forder = torch.argsort(fl, stable=True)
-    fcounts = torch.bincount(fl, minlength=n_u)
-    fstarts = torch.cumsum(fcounts, 0) - fcounts
+    forder, fstarts, fcounts = _incidence(fl, n_u)        # corners of the uncut faces at each vertex
     # faces of the cut mesh around each cut vertex: a ring's size is measured on the copy's own side of
     # the cut (the first copies of an uncut vertex's neighbours can lie across Ω_T)
     Fcut = torch.as_tensor(ss.F, dtype=torch.long)
     cfl = Fcut.reshape(-1)
-    cforder = torch.argsort(cfl, stable=True)
-    cfcounts = torch.bincount(cfl, minlength=len(J))
-    cfstarts = torch.cumsum(cfcounts, 0) - cfcounts
+    cforder, cfstarts, cfcounts = _incidence(cfl, len(J))
     frozen = torch.zeros(n_u, dtype=torch.bool)
     on_bnd = torch.zeros(n_u, dtype=torch.bool)
     on_bnd[J[bnd]] = True
     frozen |= on_bnd & (not move_boundary)
-    if keypoint_faces is not None:
-        frozen[J[keypoint_faces]] = True
+    if keypoint_vertices is not None:
+        frozen[J[keypoint_vertices]] = True
     ang = torch.arange(8, dtype=torch.float64) * (2 * np.pi / 8)
     dirs = torch.stack([torch.cos(ang), torch.sin(ang)], 1)
     toward = torch.tensor([0.25, 0.5, 0.75, 1.0], dtype=torch.float64)[:, None]
@@ -434,7 +436,7 @@ def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budg
     # id has weight 1 on that vertex alone: the other two vertices of its face are free to move)
     if cfg.refine_repair_rounds > 0 and (repair_s is None or repair_s > 0):
         repair = _repair_worst_vertices(z.detach(), Q0, scale, image, Vs, Fu, first, w, ss, bnd,
-                                        keypoint_faces=FP[bP > 1e-9] if len(P) else None,
+                                        keypoint_vertices=FP[bP > 1e-9] if len(P) else None,
                                         seconds=repair_s, rounds=cfg.refine_repair_rounds)
     with torch.no_grad():
         H.dQ.copy_((z * scale).float())
