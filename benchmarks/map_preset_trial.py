@@ -1,0 +1,76 @@
+"""Trial: one map-table cell with overrides of its preset, appended to map_trials.jsonl (issue 14).
+
+    .venv/bin/python benchmarks/map_preset_trial.py PAIR METHOD --kw '{"refine_fraction": 0.9}'
+        [--budget 300] [--note TEXT] [--out benchmarks/results/map_trials.jsonl]
+
+The cell is the table's own (:func:`benchmarks.map_benchmark.run_cell`: the same cached fits, keypoints,
+budget and evaluation outside the clock), with ``pair_preset`` given the overrides in this process only,
+so the package and the table's cells are untouched. One torch thread. The record has the commit, the
+machine, the load before and after, the overrides and the table's metrics, so a trial can be set beside
+the table's cell of the same commit.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+KEEP = ("vm_sd_mean", "vm_sd_median", "vm_sd_p99", "vm_flipped_area", "vm_collapsed_area", "vm_coverage",
+        "heldout_keypoint_error_rel", "keypoint_error_rel")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("pair")
+    ap.add_argument("method", choices=["fast", "fast-180", "fast-mlp", "paper"])
+    ap.add_argument("--kw", default="{}", help="JSON overrides of the pair preset")
+    ap.add_argument("--budget", type=float, default=300.0)
+    ap.add_argument("--note", default="")
+    ap.add_argument("--out", type=Path, default=HERE / "results" / "map_trials.jsonl")
+    a = ap.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)
+    import benchmarks.map_benchmark as mb
+    import neuralatlas.maps.surface_to_surface as s2s
+
+    # the cell writes its per-face energies into the cache, where the table's pictures come from: give it
+    # a cache of its own that links the cached fits
+    import tempfile
+
+    cache = Path(tempfile.mkdtemp(prefix="map_trial_"))
+    for f in mb.CACHE.glob("*_src_*.npz"):
+        (cache / f.name).symlink_to(f)
+    for f in mb.CACHE.glob("*_tgt_*.npz"):
+        (cache / f.name).symlink_to(f)
+    mb.CACHE = cache
+    kw = json.loads(a.kw)
+    real = s2s.pair_preset
+    s2s.pair_preset = lambda name, **o: real(name, **{**o, **kw})
+    commit = subprocess.run(["git", "-C", str(HERE.parent), "rev-parse", "HEAD"], capture_output=True,
+                            text=True).stdout.strip()
+    rec = {"trial": f"preset overrides on a table cell (issue 14, session 9), benchmarks/map_preset_trial.py; {a.note}",
+           "pair": a.pair, "method": a.method, "budget_s": a.budget, "kw": kw, "commit": commit,
+           "machine": {"cpu": platform.processor() or "x86_64", "cores": os.cpu_count(), "torch": torch.__version__,
+                       "threads": 1},
+           "started_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+           "load_before": list(os.getloadavg())}
+    row = mb.run_cell(a.pair, a.method, a.budget, 60.0)
+    rec.update({"iterations": row["iterations"], "train_seconds": row["train_seconds"],
+                "metrics": {k: row["metrics"].get(k) for k in KEEP}, "load_after": list(os.getloadavg())})
+    with open(a.out, "a") as f:
+        f.write(json.dumps(rec) + "\n")
+    print(json.dumps({k: rec[k] for k in ("pair", "method", "kw", "iterations", "metrics")}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
