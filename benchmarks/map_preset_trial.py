@@ -14,10 +14,8 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import json
-import os
-import platform
-import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -40,32 +38,26 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(1)
     import benchmarks.map_benchmark as mb
+    from benchmarks.common import git_record, load_average, machine_record
     import neuralatlas.maps.surface_to_surface as s2s
 
     # the cell writes its per-face energies into the cache, where the table's pictures come from: give it
     # a cache of its own that links the cached fits
-    import tempfile
-
     cache = Path(tempfile.mkdtemp(prefix="map_trial_"))
-    for f in mb.CACHE.glob("*_src_*.npz"):
-        (cache / f.name).symlink_to(f)
-    for f in mb.CACHE.glob("*_tgt_*.npz"):
+    for f in [*mb.CACHE.glob("*_src_*.npz"), *mb.CACHE.glob("*_tgt_*.npz")]:
         (cache / f.name).symlink_to(f)
     mb.CACHE = cache
     kw = json.loads(a.kw)
     real = s2s.pair_preset
     s2s.pair_preset = lambda name, **o: real(name, **{**o, **kw})
-    commit = subprocess.run(["git", "-C", str(HERE.parent), "rev-parse", "HEAD"], capture_output=True,
-                            text=True).stdout.strip()
     rec = {"trial": f"preset overrides on a table cell (issue 14, session 9), benchmarks/map_preset_trial.py; {a.note}",
-           "pair": a.pair, "method": a.method, "budget_s": a.budget, "kw": kw, "commit": commit,
-           "machine": {"cpu": platform.processor() or "x86_64", "cores": os.cpu_count(), "torch": torch.__version__,
-                       "threads": 1},
+           "pair": a.pair, "method": a.method, "budget_s": a.budget, "kw": kw, **git_record(mb.CODE_PATHS),
+           "machine": machine_record(),
            "started_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-           "load_before": list(os.getloadavg())}
+           "load_before": load_average()}
     row = mb.run_cell(a.pair, a.method, a.budget, 60.0)
     rec.update({"iterations": row["iterations"], "train_seconds": row["train_seconds"],
-                "metrics": {k: row["metrics"].get(k) for k in KEEP}, "load_after": list(os.getloadavg())})
+                "metrics": {k: row["metrics"].get(k) for k in KEEP}, "load_after": load_average()})
     with open(a.out, "a") as f:
         f.write(json.dumps(rec) + "\n")
     print(json.dumps({k: rec[k] for k in ("pair", "method", "kw", "iterations", "metrics")}))
