@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     kw = json.loads(a.kw)
     real = s2s.pair_preset
     s2s.pair_preset = lambda name, **o: real(name, **{**o, **kw})
-    rec = {"trial": f"preset overrides on a table cell (issue 14, session 9), benchmarks/map_preset_trial.py; {a.note}",
+    rec = {"trial": f"preset overrides on a table cell (issue 14), benchmarks/map_preset_trial.py; {a.note}",
            "pair": a.pair, "method": a.method, "budget_s": a.budget, "kw": kw, **git_record(mb.CODE_PATHS),
            "machine": machine_record(),
            "started_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
