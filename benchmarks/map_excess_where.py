@@ -31,11 +31,14 @@ def excess_shares(V: np.ndarray, F: np.ndarray, sd: np.ndarray, cut_vertices: np
     import scipy.sparse as sp
     from scipy.sparse.csgraph import dijkstra
 
-    E = np.r_[F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]
+    from neuralatlas.geometry.clean import triangle_areas
+    from neuralatlas.geometry.topology import unique_edges
+
+    E = unique_edges(F)[0]
     L = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
     G = sp.coo_matrix((L, (E[:, 0], E[:, 1])), shape=(len(V),) * 2).tocsr()
-    dist = dijkstra(G.maximum(G.T), indices=cut_vertices, min_only=True)
-    A = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    dist = dijkstra(G, directed=False, indices=cut_vertices, min_only=True)
+    A = triangle_areas(V, F)
     d = np.minimum(sd, 1e6)
     ex = A * np.maximum(d - 4.0, 0.0)
     fd = dist[F].mean(1) / np.sqrt(A.sum())
@@ -66,8 +69,7 @@ def main(argv=None) -> int:
         ap.error(f"no {faces}: run the table's cell first (benchmarks/map_benchmark.py)")
     z = np.load(faces)
     (src, _), _ = mb._fitted(a.pair, 60.0)
-    s = src.surface
-    cut = np.unique(s.J[s.boundary])
+    cut = np.unique(src.surface.cut_edges)
     rec = {"analysis": f"where the excess of the {a.method} cell sits, benchmarks/map_excess_where.py",
            "pair": a.pair, "method": a.method, "faces_file": faces.name,
            "faces_sha1": hashlib.sha1(faces.read_bytes()).hexdigest()[:12], **git_record(mb.CODE_PATHS),
