@@ -10,6 +10,11 @@ against it; neither is in the package.
   (the one nearest the next keypoint), with its first edge into the previous path's left side, so the cut is
   a tree whose leaves are the keypoints: a limb ending in a keypoint is slit along one line. The boundary
   of the cut disk then passes k₁, k_K, k_{K−1}, …, k₂ once each (:func:`landmark_boundary_tree`).
+* :func:`guided_chain_through_vertices` with :func:`descriptor_guides`: the target's chain drawn along the
+  source's, without a map: every source cut vertex is sent to the target vertex whose geodesic distances to all
+  the pair's keypoints (in units of √area) are nearest to its own, and each target path's edge weights grow as
+  1 + β (d/ℓ)², d the edge's distance to the images of the corresponding source path, so both shapes' cuts split
+  each limb alike.
 * :func:`spread_through_vertices`: the chain, each later path's edge weights multiplied by
   1 + 4ℓ/(d + ℓ/2) (ℓ the median edge length, d the edge's distance to the cut so far), so a path that
   leaves a tip runs down the far side of the limb: both shapes split the tube about in half.
@@ -23,7 +28,8 @@ from scipy.sparse.csgraph import dijkstra
 from neuralatlas.errors import ParameterizationError, TopologyError
 from neuralatlas.geometry.topology import boundary_loops, unique_edges
 
-__all__ = ["tree_through_vertices", "spread_through_vertices", "landmark_boundary_tree"]
+__all__ = ["tree_through_vertices", "spread_through_vertices", "landmark_boundary_tree", "chain_segments",
+           "guided_chain_through_vertices", "descriptor_guides"]
 
 
 def _graph(E, w, blocked, n):
@@ -133,3 +139,59 @@ def landmark_boundary_tree(cut, c: np.ndarray, V: np.ndarray):
         raise ParameterizationError("the tree's keypoints do not appear on the boundary in the expected order")
     angles = 2 * np.pi * np.arange(len(pos)) / len(pos)
     return bnd, np.asarray(pos), angles, boundary_to_circle_with_landmarks(V, bnd, np.asarray(pos), angles)
+
+
+def chain_segments(V, F, vertices) -> list:
+    """The vertex lists of the package chain's paths (the same edges as ``path_through_vertices``)."""
+    return _guided(V, F, vertices, None, 0.0)
+
+
+def guided_chain_through_vertices(V, F, vertices, guides, *, beta: float = 1.0) -> np.ndarray:
+    """The chain, path i drawn along the points ``guides[i]`` (M_i, 3)."""
+    segs = _guided(V, F, vertices, guides, beta)
+    return np.unique(np.sort(np.concatenate([np.c_[p[:-1], p[1:]] for p in segs]), axis=1), axis=0)
+
+
+def _guided(V, F, vertices, guides, beta) -> list:
+    from scipy.spatial import cKDTree
+
+    F = np.asarray(F, dtype=np.int64)
+    vertices = [int(v) for v in vertices]
+    E = unique_edges(F)[0]
+    w = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    ell, n = float(np.median(w)), len(V)
+    used = np.zeros(n, dtype=bool)
+    segs = []
+    for i, (a, b) in enumerate(zip(vertices[:-1], vertices[1:])):
+        blocked = used.copy()
+        blocked[np.asarray(vertices)] = True
+        blocked[[a, b]] = False
+        we = w
+        if guides is not None:
+            Y = np.asarray(guides[i], dtype=np.float64)
+            t = np.linspace(0, 1, 8)[:, None, None]
+            dense = ((1 - t) * Y[None, :-1] + t * Y[None, 1:]).reshape(-1, 3) if len(Y) > 1 else Y
+            d = cKDTree(dense).query(0.5 * (V[E[:, 0]] + V[E[:, 1]]))[0]
+            we = w * (1 + beta * (d / ell) ** 2)
+        dist, pred = dijkstra(_graph(E, we, blocked, n), indices=a, return_predecessors=True)
+        if not np.isfinite(dist[b]):
+            raise TopologyError(f"no path from keypoint vertex {a} to {b} that avoids the earlier cut")
+        p = _path(pred, b)
+        used[p] = True
+        segs.append(p)
+    return segs
+
+
+def descriptor_guides(Vs, Fs, Ks, Vt, Ft, Kt, segments) -> list:
+    """Per source path (vertex list), the target points of its vertices' nearest geodesic descriptors.
+
+    ``Ks``, ``Kt``: the pair's corresponding keypoints (vertex ids, all of them, not only the cut's).
+    """
+    from scipy.spatial import cKDTree
+
+    from benchmarks.map_limbs import geodesics
+
+    Ds, _ = geodesics(Vs, Fs, np.asarray(Ks))
+    Dt, _ = geodesics(Vt, Ft, np.asarray(Kt))
+    tree = cKDTree(Dt.T)
+    return [Vt[tree.query(Ds[:, p].T)[1]] for p in segments]

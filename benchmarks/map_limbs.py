@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/map_limbs.py split [--run-cell | --faces benchmarks/cache/faces_ant_fast.npz]
     .venv/bin/python benchmarks/map_limbs.py self-floor
-    .venv/bin/python benchmarks/map_limbs.py cut-trial {tree,spread} [--order 0,14,12,...]
+    .venv/bin/python benchmarks/map_limbs.py cut-trial {tree,spread,guided} [--order 0,14,12,...]
 
 Every subcommand appends one record to ``benchmarks/results/map_trials.jsonl`` (commit, code tree, machine,
 load before and after). The ant is the map table's pair ``ant`` (ant_1 → ant_2, cut through the nine
@@ -25,7 +25,9 @@ extremities in the ``auto`` order); a limb is a SHREC'07 tip row and its root ro
   is untouched): ``tree`` (every path after the first starts from the interior of the previous one,
   leaving it on its left, so each inner tip is a leaf and its limb is slit along one line), ``spread``
   (the chain, each later path's edges weighted by 1 + 4ℓ/(d + ℓ/2), d the distance to the cut so far, so a
-  path leaving a tip runs down the far side of the limb). ``--order``: the cut rows in another order.
+  path leaving a tip runs down the far side of the limb), ``guided`` (the source's chain as the package cuts it;
+  the target's drawn along it, each source cut vertex sent to the target vertex of the nearest geodesic
+  distances to all 21 keypoints). ``--order``: the cut rows in another order.
 """
 from __future__ import annotations
 
@@ -231,6 +233,26 @@ def self_floor(args) -> dict:
     return out
 
 
+def _guided_target_cut(mb):
+    """path_through_vertices that draws the target's chain along the source's (``descriptor_guides``)."""
+    from benchmarks.map_cut_variants import chain_segments, descriptor_guides, guided_chain_through_vertices
+    from neuralatlas.geometry.clean import clean_mesh
+    from neuralatlas.geometry.cut import path_through_vertices
+    from neuralatlas.geometry.io import read_mesh
+
+    cut = mb.pair_rows("ant")[0]
+    (s_obj, s_kp), (t_obj, t_kp) = mb.PAIRS["ant"]["src"], mb.PAIRS["ant"]["tgt"]
+    S, T = (clean_mesh(read_mesh(o).V, read_mesh(o).F) for o in (s_obj, t_obj))
+    Ks, Kt = S.vmap[_keypoint_rows(s_kp)], T.vmap[_keypoint_rows(t_kp)]
+    guides = descriptor_guides(S.V, S.F, Ks, T.V, T.F, Kt, chain_segments(S.V, S.F, Ks[cut]))
+
+    def path(V, F, c):
+        if len(V) == len(T.V) and np.array_equal(np.asarray(c), Kt[cut]):
+            return guided_chain_through_vertices(V, F, c, guides)
+        return path_through_vertices(V, F, c)
+    return path
+
+
 def cut_trial(args) -> dict:
     import benchmarks.map_benchmark as mb
     import neuralatlas.geometry.cut as gc
@@ -241,8 +263,10 @@ def cut_trial(args) -> dict:
     if args.variant == "tree":
         gc.path_through_vertices = tree_through_vertices
         prep._landmark_boundary = landmark_boundary_tree
-    else:
+    elif args.variant == "spread":
         gc.path_through_vertices = spread_through_vertices
+    else:
+        gc.path_through_vertices = _guided_target_cut(mb)
     if args.order:
         order = [int(x) for x in args.order.split(",")]
         real = mb.pair_rows
@@ -264,7 +288,7 @@ def main(argv=None) -> int:
     a.add_argument("--run-cell", action="store_true", help="run the table's ant fast cell for them (300 s)")
     sub.add_parser("self-floor")
     c = sub.add_parser("cut-trial")
-    c.add_argument("variant", choices=["tree", "spread"])
+    c.add_argument("variant", choices=["tree", "spread", "guided"])
     c.add_argument("--order", default="")
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--note", default="")

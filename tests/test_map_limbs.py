@@ -101,3 +101,19 @@ def test_spread_cut_is_a_chain_and_with_no_spread_the_package_chain(ellipsoid):
     deg = np.bincount(E.ravel(), minlength=len(V))
     assert deg[K[0]] == 1 and deg[K[-1]] == 1 and all(deg[k] == 2 for k in K[1:-1]) and deg.max() == 2
     assert np.array_equal(spread_through_vertices(V, F, K, spread=0.0), path_through_vertices(V, F, K))
+
+
+def test_guided_chain_follows_its_guides_and_without_them_is_the_package_chain(ellipsoid):
+    from benchmarks.map_cut_variants import chain_segments, descriptor_guides, guided_chain_through_vertices
+
+    V, F, K = ellipsoid
+    segs = chain_segments(V, F, K)
+    E = np.unique(np.sort(np.concatenate([np.c_[p[:-1], p[1:]] for p in segs]), axis=1), axis=0)
+    assert np.array_equal(E, path_through_vertices(V, F, K))
+    # the same surface rigidly moved: the descriptors send every cut vertex to itself, and the guided chain
+    # on the copy is the source's chain
+    Q, _ = np.linalg.qr(np.random.default_rng(1).normal(size=(3, 3)))
+    W = V @ Q.T
+    guides = descriptor_guides(V, F, K, W, F, K, segs)
+    assert all(np.allclose(g, W[p]) for g, p in zip(guides, segs))
+    assert np.array_equal(guided_chain_through_vertices(W, F, K, guides), E)
