@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/map_limbs.py split [--run-cell | --faces benchmarks/cache/faces_ant_fast.npz]
     .venv/bin/python benchmarks/map_limbs.py self-floor
-    .venv/bin/python benchmarks/map_limbs.py cut-trial {tree,spread,guided} [--order 0,14,12,...]
+    .venv/bin/python benchmarks/map_limbs.py cut-trial {tree,spread,guided} [--pair ant] [--method fast] [--order ...]
 
 Every subcommand appends one record to ``benchmarks/results/map_trials.jsonl`` (commit, code tree, machine,
 load before and after). The ant is the map table's pair ``ant`` (ant_1 → ant_2, cut through the nine
@@ -271,12 +271,15 @@ def cut_trial(args) -> dict:
         order = [int(x) for x in args.order.split(",")]
         real = mb.pair_rows
         mb.pair_rows = lambda name: (order, *real(name)[1:])
-    cache = HERE / "cache" / f"cut_{args.variant}{'_' + args.order.replace(',', '-') if args.order else ''}"
-    r = _cell(mb, "ant", "fast", cache)
+    pair = args.pair
+    if pair != "ant" and args.variant == "guided":
+        raise SystemExit("cut-trial guided: the ant only")
+    cache = HERE / "cache" / f"cut_{args.variant}_{pair}{'_' + args.order.replace(',', '-') if args.order else ''}"
+    r = _cell(mb, pair, args.method, cache)
     z = r.pop("faces")
-    s = mb._fitted("ant", 60.0)[0][0].surface
-    r["cells"] = cell_means(z["V"], z["F"], z["sd"], s.vmap[_keypoint_rows(mb.PAIRS["ant"]["src"][1])])
-    r.update(variant=args.variant, cut_order=mb.pair_rows("ant")[0])
+    s = mb._fitted(pair, 60.0)[0][0].surface
+    r["cells"] = cell_means(z["V"], z["F"], z["sd"], s.vmap[_keypoint_rows(mb.PAIRS[pair]["src"][1])])
+    r.update(pair=pair, variant=args.variant, cut_order=mb.pair_rows(pair)[0])
     return r
 
 
@@ -290,6 +293,8 @@ def main(argv=None) -> int:
     c = sub.add_parser("cut-trial")
     c.add_argument("variant", choices=["tree", "spread", "guided"])
     c.add_argument("--order", default="")
+    c.add_argument("--pair", default="ant", choices=["ant", "cow_spot", "teddy"])
+    c.add_argument("--method", default="fast", choices=["proxy", "fast", "fast-180"])
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--note", default="")
     args = ap.parse_args(argv)
