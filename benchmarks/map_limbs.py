@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import functools
 import json
 import os
 import sys
@@ -264,7 +265,7 @@ def cut_trial(args) -> dict:
         gc.path_through_vertices = tree_through_vertices
         prep._landmark_boundary = landmark_boundary_tree
     elif args.variant == "spread":
-        gc.path_through_vertices = spread_through_vertices
+        gc.path_through_vertices = functools.partial(spread_through_vertices, spread=args.spread)
     else:
         gc.path_through_vertices = _guided_target_cut(mb)
     if args.order:
@@ -274,12 +275,14 @@ def cut_trial(args) -> dict:
     pair = args.pair
     if pair != "ant" and args.variant == "guided":
         raise SystemExit("cut-trial guided: the ant only")
-    cache = HERE / "cache" / f"cut_{args.variant}_{pair}{'_' + args.order.replace(',', '-') if args.order else ''}"
+    tag = f"{args.variant}{args.spread:g}" if args.variant == "spread" and args.spread != 4.0 else args.variant
+    cache = HERE / "cache" / f"cut_{tag}_{pair}{'_' + args.order.replace(',', '-') if args.order else ''}"
     r = _cell(mb, pair, args.method, cache)
     z = r.pop("faces")
     s = mb._fitted(pair, 60.0)[0][0].surface
     r["cells"] = cell_means(z["V"], z["F"], z["sd"], s.vmap[_keypoint_rows(mb.PAIRS[pair]["src"][1])])
-    r.update(pair=pair, variant=args.variant, cut_order=mb.pair_rows(pair)[0])
+    r.update(pair=pair, variant=args.variant, cut_order=mb.pair_rows(pair)[0],
+             **({"spread": args.spread} if args.variant == "spread" else {}))
     return r
 
 
@@ -295,6 +298,7 @@ def main(argv=None) -> int:
     c.add_argument("--order", default="")
     c.add_argument("--pair", default="ant", choices=["ant", "cow_spot", "teddy"])
     c.add_argument("--method", default="fast", choices=["proxy", "fast", "fast-180"])
+    c.add_argument("--spread", type=float, default=4.0, help="spread: the weight α of 1 + α ℓ / (d + ℓ/2)")
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--note", default="")
     args = ap.parse_args(argv)
