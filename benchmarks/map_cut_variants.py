@@ -103,28 +103,16 @@ def tree_through_vertices(V, F, vertices) -> np.ndarray:
 
 def spread_through_vertices(V, F, vertices, *, spread: float = 4.0) -> np.ndarray:
     """The chain of :func:`~neuralatlas.geometry.cut.path_through_vertices`, later paths kept off the cut."""
-    F = np.asarray(F, dtype=np.int64)
-    vertices = [int(v) for v in vertices]
-    E = unique_edges(F)[0]
-    w = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
-    ell, n = float(np.median(w)), len(V)
-    full = _graph(E, w, np.zeros(n, dtype=bool), n)
-    used = np.zeros(n, dtype=bool)
-    cut = []
-    for a, b in zip(vertices[:-1], vertices[1:]):
-        blocked = used | np.isin(np.arange(n), vertices)
-        blocked[[a, b]] = False
-        we = w
-        if used.any():
-            d = dijkstra(full, indices=np.flatnonzero(used), min_only=True)
-            we = w * (1 + spread * ell / (0.5 * (d[E[:, 0]] + d[E[:, 1]]) + 0.5 * ell))
-        dist, pred = dijkstra(_graph(E, we, blocked, n), indices=a, return_predecessors=True)
-        if not np.isfinite(dist[b]):
-            raise TopologyError(f"no path from keypoint vertex {a} to {b} that avoids the earlier cut")
-        path = _path(pred, b)
-        used[path] = True
-        cut.extend(zip(path[:-1], path[1:]))
-    return np.unique(np.sort(np.asarray(cut, dtype=np.int64), axis=1), axis=0)
+    n = len(V)
+    full = []  # the unblocked edge graph, built on the first call
+
+    def weights(i, E, w, ell, used):
+        if not used.any():
+            return w
+        full[:] = full or [_graph(E, w, np.zeros(n, dtype=bool), n)]
+        d = dijkstra(full[0], indices=np.flatnonzero(used), min_only=True)
+        return w * (1 + spread * ell / (0.5 * (d[E[:, 0]] + d[E[:, 1]]) + 0.5 * ell))
+    return _edges(_chain(V, F, vertices, weights))
 
 
 def landmark_boundary_tree(cut, c: np.ndarray, V: np.ndarray):
@@ -143,18 +131,28 @@ def landmark_boundary_tree(cut, c: np.ndarray, V: np.ndarray):
 
 def chain_segments(V, F, vertices) -> list:
     """The vertex lists of the package chain's paths (the same edges as ``path_through_vertices``)."""
-    return _guided(V, F, vertices, None, 0.0)
+    return _chain(V, F, vertices, lambda i, E, w, ell, used: w)
 
 
 def guided_chain_through_vertices(V, F, vertices, guides, *, beta: float = 1.0) -> np.ndarray:
     """The chain, path i drawn along the points ``guides[i]`` (M_i, 3)."""
-    segs = _guided(V, F, vertices, guides, beta)
+    from scipy.spatial import cKDTree
+
+    def weights(i, E, w, ell, used):
+        Y = np.asarray(guides[i], dtype=np.float64)
+        t = np.linspace(0, 1, 8)[:, None, None]
+        dense = ((1 - t) * Y[None, :-1] + t * Y[None, 1:]).reshape(-1, 3) if len(Y) > 1 else Y
+        d = cKDTree(dense).query(0.5 * (V[E[:, 0]] + V[E[:, 1]]))[0]
+        return w * (1 + beta * (d / ell) ** 2)
+    return _edges(_chain(V, F, vertices, weights))
+
+
+def _edges(segs) -> np.ndarray:
     return np.unique(np.sort(np.concatenate([np.c_[p[:-1], p[1:]] for p in segs]), axis=1), axis=0)
 
 
-def _guided(V, F, vertices, guides, beta) -> list:
-    from scipy.spatial import cKDTree
-
+def _chain(V, F, vertices, weights) -> list:
+    """The chain's paths (vertex lists), path i on the edge weights ``weights(i, E, w, ℓ, used)``."""
     F = np.asarray(F, dtype=np.int64)
     vertices = [int(v) for v in vertices]
     E = unique_edges(F)[0]
@@ -166,14 +164,7 @@ def _guided(V, F, vertices, guides, beta) -> list:
         blocked = used.copy()
         blocked[np.asarray(vertices)] = True
         blocked[[a, b]] = False
-        we = w
-        if guides is not None:
-            Y = np.asarray(guides[i], dtype=np.float64)
-            t = np.linspace(0, 1, 8)[:, None, None]
-            dense = ((1 - t) * Y[None, :-1] + t * Y[None, 1:]).reshape(-1, 3) if len(Y) > 1 else Y
-            d = cKDTree(dense).query(0.5 * (V[E[:, 0]] + V[E[:, 1]]))[0]
-            we = w * (1 + beta * (d / ell) ** 2)
-        dist, pred = dijkstra(_graph(E, we, blocked, n), indices=a, return_predecessors=True)
+        dist, pred = dijkstra(_graph(E, weights(i, E, w, ell, used), blocked, n), indices=a, return_predecessors=True)
         if not np.isfinite(dist[b]):
             raise TopologyError(f"no path from keypoint vertex {a} to {b} that avoids the earlier cut")
         p = _path(pred, b)

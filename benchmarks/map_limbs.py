@@ -243,7 +243,7 @@ def _guided_target_cut(mb):
 
     cut = mb.pair_rows("ant")[0]
     (s_obj, s_kp), (t_obj, t_kp) = mb.PAIRS["ant"]["src"], mb.PAIRS["ant"]["tgt"]
-    S, T = (clean_mesh(read_mesh(o).V, read_mesh(o).F) for o in (s_obj, t_obj))
+    S, T = (clean_mesh(m.V, m.F) for m in (read_mesh(s_obj), read_mesh(t_obj)))
     Ks, Kt = S.vmap[_keypoint_rows(s_kp)], T.vmap[_keypoint_rows(t_kp)]
     guides = descriptor_guides(S.V, S.F, Ks, T.V, T.F, Kt, chain_segments(S.V, S.F, Ks[cut]))
 
