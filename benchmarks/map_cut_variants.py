@@ -101,16 +101,20 @@ def tree_through_vertices(V, F, vertices) -> np.ndarray:
     return np.unique(np.sort(np.asarray(cut, dtype=np.int64), axis=1), axis=0)
 
 
-def spread_through_vertices(V, F, vertices, *, spread: float = 4.0) -> np.ndarray:
-    """The chain of :func:`~neuralatlas.geometry.cut.path_through_vertices`, later paths kept off the cut."""
+def spread_through_vertices(V, F, vertices, *, spread: float = 4.0, previous_only: bool = False) -> np.ndarray:
+    """The chain of :func:`~neuralatlas.geometry.cut.path_through_vertices`, later paths kept off the cut
+    (``previous_only``: off the previous path only, d its distance to that path)."""
     n = len(V)
     full = []  # the unblocked edge graph, built on the first call
+    before = [np.zeros(n, dtype=bool)]
 
     def weights(i, E, w, ell, used):
-        if not used.any():
+        src = used & ~before[0] if previous_only else used
+        before[0] = used.copy()
+        if not src.any():
             return w
         full[:] = full or [_graph(E, w, np.zeros(n, dtype=bool), n)]
-        d = dijkstra(full[0], indices=np.flatnonzero(used), min_only=True)
+        d = dijkstra(full[0], indices=np.flatnonzero(src), min_only=True)
         return w * (1 + spread * ell / (0.5 * (d[E[:, 0]] + d[E[:, 1]]) + 0.5 * ell))
     return _edges(_chain(V, F, vertices, weights))
 

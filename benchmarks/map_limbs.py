@@ -265,7 +265,8 @@ def cut_trial(args) -> dict:
         gc.path_through_vertices = tree_through_vertices
         prep._landmark_boundary = landmark_boundary_tree
     elif args.variant == "spread":
-        gc.path_through_vertices = functools.partial(spread_through_vertices, spread=args.spread)
+        gc.path_through_vertices = functools.partial(spread_through_vertices, spread=args.spread,
+                                                     previous_only=args.previous_only)
     else:
         gc.path_through_vertices = _guided_target_cut(mb)
     if args.order:
@@ -276,13 +277,14 @@ def cut_trial(args) -> dict:
     if pair != "ant" and args.variant == "guided":
         raise SystemExit("cut-trial guided: the ant only")
     tag = f"{args.variant}{args.spread:g}" if args.variant == "spread" and args.spread != 4.0 else args.variant
+    tag += "prev" if args.variant == "spread" and args.previous_only else ""
     cache = HERE / "cache" / f"cut_{tag}_{pair}{'_' + args.order.replace(',', '-') if args.order else ''}"
     r = _cell(mb, pair, args.method, cache)
     z = r.pop("faces")
     s = mb._fitted(pair, 60.0)[0][0].surface
     r["cells"] = cell_means(z["V"], z["F"], z["sd"], s.vmap[_keypoint_rows(mb.PAIRS[pair]["src"][1])])
     r.update(pair=pair, variant=args.variant, cut_order=mb.pair_rows(pair)[0],
-             **({"spread": args.spread} if args.variant == "spread" else {}))
+             **({"spread": args.spread, "previous_only": args.previous_only} if args.variant == "spread" else {}))
     return r
 
 
@@ -299,6 +301,8 @@ def main(argv=None) -> int:
     c.add_argument("--pair", default="ant", choices=["ant", "cow_spot", "teddy"])
     c.add_argument("--method", default="fast", choices=["proxy", "fast", "fast-180"])
     c.add_argument("--spread", type=float, default=4.0, help="spread: the weight α of 1 + α ℓ / (d + ℓ/2)")
+    c.add_argument("--previous-only", action="store_true",
+                   help="spread: d is the distance to the previous path only, not to the whole cut so far")
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--note", default="")
     args = ap.parse_args(argv)

@@ -101,6 +101,13 @@ def test_spread_cut_is_a_chain_and_with_no_spread_the_package_chain(ellipsoid):
     deg = np.bincount(E.ravel(), minlength=len(V))
     assert deg[K[0]] == 1 and deg[K[-1]] == 1 and all(deg[k] == 2 for k in K[1:-1]) and deg.max() == 2
     assert np.array_equal(spread_through_vertices(V, F, K, spread=0.0), path_through_vertices(V, F, K))
+    for prev in (False, True):
+        Ep = spread_through_vertices(V, F, K, previous_only=prev)
+        deg = np.bincount(Ep.ravel(), minlength=len(V))
+        assert deg[K[0]] == 1 and deg[K[-1]] == 1 and deg.max() == 2
+    # with three keypoints the cut so far is the previous path: both weightings give one cut
+    assert np.array_equal(spread_through_vertices(V, F, K[:3], previous_only=True),
+                          spread_through_vertices(V, F, K[:3]))
 
 
 def test_guided_chain_follows_its_guides_and_without_them_is_the_package_chain(ellipsoid):
