@@ -21,11 +21,16 @@ keypoint constraints, every other keypoint is held out and only measured):
   the disk, compressed to slivers, and carried the whole tail (proxy mean 457, median 4.95);
 * ``teddy``: teddy_1 → teddy_2 (SHREC'07, the rows of the earlier benchmark, in their given order).
 
+Both shapes of a pair are cut as ``neuralatlas map`` cuts them by default (``--cut-spread auto``:
+:func:`neuralatlas.preparation.choose_cut_spread` keeps the spread of 0, 1, 4 whose disks
+correspond best; its choice, scores and seconds are in every row and cached in benchmarks/cache/).
 Methods: ``proxy`` (H = R, no optimisation), ``paper`` (the paper's formulation),
 ``fast-mlp`` (the previous fast map: the MLP h alone), ``fast`` (MLP then vertex stage), each
-with the same map budget (``--budget``), and ``fast-180`` (the new map at 180 s, so that both
-fits and the map take ≤ 5 minutes). The fits (fast preset, ``--fit-budget`` s each) are done
-once per pair and cached in benchmarks/cache/ (not committed); their seconds are recorded.
+with the same map budget (``--budget``), ``fast-180`` (the new map at 180 s, so that both
+fits and the map take ≤ 5 minutes) and ``fast-chain`` (``fast`` on the plain chain cut,
+``--cut-spread 0``, the cut of every row before 20 December 2026). The fits (fast preset,
+``--fit-budget`` s each) are done once per pair and cut, and cached in benchmarks/cache/ (not
+committed); their seconds are recorded.
 
 Every cell runs in its own process (so its peak memory is its own), torch on ``--threads``
 threads (1), and is a cell of the shared store (:class:`benchmarks.common.Benchmark`:
@@ -66,7 +71,9 @@ CAPTION = ("Surface-to-surface maps, the delivered vertex map: every source vert
            "(`neuralatlas.metrics.vertex_map_distortion`). Same map training budget for every method of a pair (the "
            "*budget* in the method column; `fast-180` is the new map at 180 s so that both fits and the map fit in 5 "
            "minutes); *train s* is the measured training time, evaluation outside the clock; both fits (fast preset) "
-           "are shared by every method of a pair, their seconds in *fits s*; peak memory is the cell's own process; "
+           "are shared by every method of a pair, their seconds in *fits s*; every row but `fast-chain` is on the cut "
+           "`map --cut-spread auto` picks (*cut*: the spread α, chosen in *choice s*), `fast-chain` on the plain "
+           "chain (α = 0); peak memory is the cell's own process; "
            "torch on 1 thread. Held-out error: mean distance of the held-out keypoints relative to the target's "
            "bounding-box diagonal.")
 
@@ -79,7 +86,7 @@ PAIRS = {
     "teddy": dict(src=(SHREC / "teddy_1.obj", SHREC / "teddy_1.vts"), tgt=(SHREC / "teddy_2.obj", SHREC / "teddy_2.vts"),
                   cut=[22, 7, 12, 13, 9, 23], constraints=[0, 15, 16, 21], order="given"),
 }
-METHODS = ["proxy", "paper", "fast-mlp", "fast", "fast-180"]
+METHODS = ["proxy", "paper", "fast-mlp", "fast", "fast-180", "fast-chain"]
 
 
 def _rows(vts: Path) -> list[str]:
@@ -117,27 +124,56 @@ def _subset(vts: Path, rows: list[int], out: Path) -> Path:
     return out
 
 
-def _fitted(name: str, fit_budget: float):
-    """The two fitted maps of a pair (cached) and their fit seconds."""
+def cut_choice(name: str) -> dict:
+    """What ``map``'s ``--cut-spread auto`` picks for the pair (cached): ``{"spread", "scores", "seconds"}``."""
+    import time
+
+    from neuralatlas.preparation import CUT_SPREAD_CANDIDATES, choose_cut_spread
+
+    cut, _, _ = pair_rows(name)
+    key = _cut_key(name, cut) + "_" + "-".join(f"{a:g}" for a in CUT_SPREAD_CANDIDATES)
+    path = CACHE / f"{name}_cutchoice_{key}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    tmp = Path(tempfile.mkdtemp())
+    t = time.perf_counter()
+    c = choose_cut_spread([PAIRS[name][s][0] for s in ("src", "tgt")],
+                          [_subset(PAIRS[name][s][1], cut, tmp / f"{s}_cut.vts") for s in ("src", "tgt")])
+    doc = {**c.as_dict(), "seconds": round(time.perf_counter() - t, 2)}
+    CACHE.mkdir(exist_ok=True)
+    path.write_text(json.dumps(doc))
+    return doc
+
+
+def _cut_key(name: str, cut: list[int]) -> str:
+    # the key names the cut keypoints' content, not only their rows: a corrected keypoint file
+    # must not reuse a fit cut through the old points
+    rows = "\n".join(_rows(PAIRS[name][s][1])[i] for s in ("src", "tgt") for i in cut)
+    return hashlib.sha1(rows.encode()).hexdigest()[:8]
+
+
+def _fitted(name: str, fit_budget: float, spread: float | None = None):
+    """The two fitted maps of a pair (cached) and their fit seconds, cut with ``spread`` (default: the choice of
+    :func:`cut_choice`, as ``map`` makes it)."""
     import neuralatlas as na
     from neuralatlas.maps import fit_surface_map, preset
     from neuralatlas.maps.surface_map import NeuralSurfaceMap
 
     cut, _, _ = pair_rows(name)
+    spread = cut_choice(name)["spread"] if spread is None else spread
     CACHE.mkdir(exist_ok=True)
     out, secs = [], []
     tmp = Path(tempfile.mkdtemp())
     for side in ("src", "tgt"):
         obj, vts = PAIRS[name][side]
-        # the key names the cut keypoints' content, not only their rows: a corrected keypoint file
-        # must not reuse a fit cut through the old points
         rows = "\n".join(_rows(vts)[i] for i in cut)
         key = hashlib.sha1(rows.encode()).hexdigest()[:8]
-        path = CACHE / f"{name}_{side}_{fit_budget:.0f}_cut{'-'.join(map(str, cut))}_{key}.npz"
+        tag = f"_spread{spread:g}" if spread else ""   # the chain's fits keep their earlier names
+        path = CACHE / f"{name}_{side}_{fit_budget:.0f}_cut{'-'.join(map(str, cut))}_{key}{tag}.npz"
         if path.exists():
             m = NeuralSurfaceMap.load(path)
         else:
-            surf = na.prepare(obj, cut_through=_subset(vts, cut, tmp / f"{side}_cut.vts"))
+            surf = na.prepare(obj, cut_through=_subset(vts, cut, tmp / f"{side}_cut.vts"), cut_spread=spread)
             m = fit_surface_map(surf, preset("fast", budget_s=fit_budget))
             m.save(path)
         out.append(m)
@@ -154,7 +190,8 @@ def run_cell(pair: str, method: str, budget: float, fit_budget: float) -> dict:
     from neuralatlas.maps.surface_to_surface import (CompositeMap, pair_preset, source_vertex_images)
     from neuralatlas.metrics import face_symmetric_dirichlet
 
-    (src, tgt), fit_secs = _fitted(pair, fit_budget)
+    spread = 0.0 if method == "fast-chain" else cut_choice(pair)["spread"]
+    (src, tgt), fit_secs = _fitted(pair, fit_budget, spread)
     cut, cons, held = pair_rows(pair)
     tmp = Path(tempfile.mkdtemp())
     kps, hos = [], []
@@ -162,7 +199,7 @@ def run_cell(pair: str, method: str, budget: float, fit_budget: float) -> dict:
         vts = PAIRS[pair][side][1]
         kps.append(read_keypoints(_subset(vts, cut + cons, tmp / f"{side}_kp.vts")))
         hos.append(read_keypoints(_subset(vts, held, tmp / f"{side}_held.vts")))
-    preset_name = {"proxy": "fast-mlp", "fast-180": "fast"}.get(method, method)
+    preset_name = {"proxy": "fast-mlp", "fast-180": "fast", "fast-chain": "fast"}.get(method, method)
     b = 180.0 if method == "fast-180" else budget
     cfg = pair_preset(preset_name, budget_s=b, **({"steps": 0} if method == "proxy" else {}))
     pair_ = map_surfaces(src, tgt, kps[0], kps[1], cfg, heldout=(hos[0], hos[1]))
@@ -179,6 +216,7 @@ def run_cell(pair: str, method: str, budget: float, fit_budget: float) -> dict:
             "train_seconds": m["seconds"] if method != "proxy" else 0.0, "iterations": m["iterations"],
             "fit_seconds": fit_secs, "fit_budget_s": fit_budget, "peak_rss_mb": round(
                 resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
+            "cut_spread": spread, "cut_choice": cut_choice(pair),
             "metrics": r, "lr_reductions": m.get("lr_reductions"), "warnings": pair_.meta["warnings"],
             "keypoints": {"cut": cut, "constraints": cons, "held_out": held}}
 
@@ -199,17 +237,19 @@ def table(cells: list[dict]) -> str:
                          f"{r['vm_sd_p99']:.1f}", f"{r['vm_sd_mean'] / r['vm_sd_median']:.2f}",
                          f"{100 * r['vm_flipped_area']:.3f}", f"{100 * r['vm_collapsed_area']:.3f}", f"{r['vm_coverage']:.3f}",
                          fmt(r.get("heldout_keypoint_error_rel"), ".4f"), fmt(proxy_ho, ".4f"), f"{row['train_seconds']:.0f}",
-                         "+".join(f"{x:.0f}" for x in row["fit_seconds"] if x is not None), f"{row['peak_rss_mb']:.0f}",
+                         "+".join(f"{x:.0f}" for x in row["fit_seconds"] if x is not None),
+                         fmt(row.get("cut_spread", 0.0), "g"), fmt((row.get("cut_choice") or {}).get("seconds"), ".0f"),
+                         f"{row['peak_rss_mb']:.0f}",
                          f"{c['load_before'][0]:.1f} → {c['load_after'][0]:.1f}"])
     out = [markdown_table(["pair", "method", "SD mean", "SD median", "SD p99", "mean / median", "flipped %", "collapsed %",
-                           "coverage", "held-out err", "proxy held-out", "train s", "fits s", "peak MB",
+                           "coverage", "held-out err", "proxy held-out", "train s", "fits s", "cut α", "choice s", "peak MB",
                            "load before → after"], rows)]
     missing = [f"{p}:{m}" for p in PAIRS for m in METHODS if (p, m) not in by]
     if missing:
         out += ["", "Not measured (yet): " + ", ".join(missing)]
     for (pair, method) in by:
         f = CACHE / f"faces_{pair}_{method}.npz"
-        if f.exists() and method in ("fast", "fast-mlp"):
+        if f.exists() and method in ("fast", "fast-mlp", "fast-chain"):
             _picture(f, PICTURES / f"map_faces_{pair}_{method}.png", f"{pair}, {method}")
     return "\n".join(out)
 
@@ -267,7 +307,7 @@ def main() -> None:
     bench = Benchmark("map", code_paths=CODE_PATHS, caption=CAPTION, fresh=a.fresh, results=a.results,
                       command="python -m benchmarks run map")
     todo = ([tuple(c.split(":")) for c in a.cells.split(",")] if a.cells else
-            [(p, m) for m in ("proxy", "fast-mlp", "paper", "fast", "fast-180") for p in PAIRS])
+            [(p, m) for m in ("proxy", "fast-mlp", "paper", "fast", "fast-180", "fast-chain") for p in PAIRS])
     bad = [f"{p}:{m}" for p, m in todo if p not in PAIRS or m not in METHODS]
     if bad:
         ap.error(f"unknown cell {bad[0]}: PAIR in {', '.join(PAIRS)}, METHOD in {', '.join(METHODS)}")

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import functools
 import json
 import os
 import sys
@@ -247,7 +246,7 @@ def _guided_target_cut(mb):
     Ks, Kt = S.vmap[_keypoint_rows(s_kp)], T.vmap[_keypoint_rows(t_kp)]
     guides = descriptor_guides(S.V, S.F, Ks, T.V, T.F, Kt, chain_segments(S.V, S.F, Ks[cut]))
 
-    def path(V, F, c):
+    def path(V, F, c, spread=0.0):
         if len(V) == len(T.V) and np.array_equal(np.asarray(c), Kt[cut]):
             return guided_chain_through_vertices(V, F, c, guides)
         return path_through_vertices(V, F, c)
@@ -261,12 +260,13 @@ def cut_trial(args) -> dict:
 
     from benchmarks.map_cut_variants import landmark_boundary_tree, spread_through_vertices, tree_through_vertices
 
+    # each variant replaces the package's cut for both shapes (whatever spread prepare asks for)
     if args.variant == "tree":
-        gc.path_through_vertices = tree_through_vertices
+        gc.path_through_vertices = lambda V, F, c, spread=0.0: tree_through_vertices(V, F, c)
         prep._landmark_boundary = landmark_boundary_tree
     elif args.variant == "spread":
-        gc.path_through_vertices = functools.partial(spread_through_vertices, spread=args.spread,
-                                                     previous_only=args.previous_only)
+        gc.path_through_vertices = lambda V, F, c, spread=0.0: spread_through_vertices(
+            V, F, c, spread=args.spread, previous_only=args.previous_only)
     else:
         gc.path_through_vertices = _guided_target_cut(mb)
     if args.order:

@@ -101,6 +101,8 @@ def test_spread_cut_is_a_chain_and_with_no_spread_the_package_chain(ellipsoid):
     deg = np.bincount(E.ravel(), minlength=len(V))
     assert deg[K[0]] == 1 and deg[K[-1]] == 1 and all(deg[k] == 2 for k in K[1:-1]) and deg.max() == 2
     assert np.array_equal(spread_through_vertices(V, F, K, spread=0.0), path_through_vertices(V, F, K))
+    for a in (1.0, 4.0):  # the trials' spread cut is the package's path_through_vertices(spread=α)
+        assert np.array_equal(spread_through_vertices(V, F, K, spread=a), path_through_vertices(V, F, K, spread=a))
     for prev in (False, True):
         Ep = spread_through_vertices(V, F, K, previous_only=prev)
         deg = np.bincount(Ep.ravel(), minlength=len(V))

@@ -13,7 +13,8 @@ import platform
 import time
 from pathlib import Path
 from contextlib import contextmanager
-from typing import Iterator, Optional
+from dataclasses import dataclass, field
+from typing import Iterator, Optional, Sequence
 
 import numpy as np
 
@@ -28,7 +29,12 @@ from .geometry.parameterize import BOUNDARY_SHAPES, boundary_is_injective, param
 from .geometry.topology import boundary_loops, euler_characteristic, topology_report
 from .prepared import PreparedSurface
 
-__all__ = ["prepare", "parameterization_metrics", "common_cut_order"]
+__all__ = ["prepare", "parameterization_metrics", "common_cut_order", "CUT_SPREAD", "CUT_SPREAD_CANDIDATES",
+           "CutChoice", "disk_map_log_distortion", "choose_cut_spread"]
+
+#: ``prepare(cut_spread=...)``'s default: how far each path of a cut through keypoints is kept off
+#: the paths before it (see :func:`~neuralatlas.geometry.cut.path_through_vertices`).
+CUT_SPREAD = 0.0
 
 logger = logging.getLogger(__name__)
 
@@ -83,6 +89,108 @@ def common_cut_order(vertices, keypoints) -> np.ndarray:
     return shortest_common_chain(P, scales=scales)
 
 
+# ----------------------------------------------------------------------------
+# how far apart to keep the paths of the cuts of shapes that are to be mapped onto each other
+# ----------------------------------------------------------------------------
+#: The spreads tried by ``choose_cut_spread`` (and by ``map`` / ``collection --cut-spread auto``).
+CUT_SPREAD_CANDIDATES = (0.0, 1.0, 4.0)
+
+
+@dataclass
+class CutChoice:
+    """The spread chosen for a set of shapes, their prepared surfaces and every candidate's score.
+
+    Attributes
+    ----------
+    spread : float, the chosen α (``None`` when the shapes are not cut through keypoints)
+    surfaces : list of PreparedSurface, one per shape, cut with ``spread``
+    scores : dict α → mean disk-map log-mean SD over the pairs scored (lower is better)
+    """
+
+    spread: Optional[float]
+    surfaces: list
+    scores: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {"spread": self.spread, "scores": {f"{a:g}": round(s, 4) for a, s in self.scores.items()},
+                "rule": "least disk-map log-mean symmetric Dirichlet (neuralatlas.preparation.choose_cut_spread)"}
+
+
+def _uncut(s):
+    """The uncut mesh of a prepared surface: V (N, 3), F (F, 3) and each vertex's first cut copy (N,)."""
+    n = int(s.J.max()) + 1
+    first = np.full(n, -1, dtype=np.int64)
+    order = np.arange(s.J.shape[0])[::-1]
+    first[s.J[order]] = order
+    V = np.zeros((n, 3))
+    V[s.J] = s.V
+    return V, s.J[s.F], first
+
+
+def disk_map_log_distortion(src, tgt) -> float:
+    """Log-mean symmetric Dirichlet of the map src → tgt through their disks:
+
+        SD_log = exp( Σ_t a_t log SD_t / Σ_t a_t ),      a_t the source face areas,
+
+    SD_t the symmetric Dirichlet of face t under the piecewise-linear vertex map below.
+
+    ``src``, ``tgt``: :class:`~neuralatlas.prepared.PreparedSurface` on the same domain (both at area π,
+    as ``prepare`` leaves them). Every uncut source vertex goes to the target's mesh point at its own
+    disk coordinates (its first copy's, for a seam vertex); a face whose image collapses counts as
+    SD 10⁶. Returns a float ≥ 4 (4 for an isometry).
+    """
+    from .metrics.inter_surface import face_symmetric_dirichlet
+
+    V, F, first = _uncut(src)
+    X = tgt.points_of_uv(src.UV[first] * (1 - 1e-9))
+    d = face_symmetric_dirichlet(V, F, X)  # both shapes at the same area
+    d = np.clip(np.where(np.isfinite(d), d, 1e6), 4.0, 1e6)
+    a = triangle_areas(V, F)
+    return float(np.exp((a * np.log(d)).sum() / a.sum()))
+
+
+def choose_cut_spread(paths: Sequence, cuts: Sequence, *, candidates: Sequence[float] = CUT_SPREAD_CANDIDATES,
+                      command: Optional[str] = None, callback=None) -> CutChoice:
+    """Prepare every shape with each candidate spread and keep the one whose disks correspond best.
+
+    Closed genus-0 shapes are cut through their corresponding keypoints along a chain of paths
+    (:func:`~neuralatlas.geometry.cut.path_through_vertices`). Where a keypoint sits at the tip of a
+    thin limb, the path in and the path out split the limb's tube into two strips whose widths each
+    shape picks on its own; keeping each path off the ones before it (``spread`` α > 0) makes both
+    shapes split it about in half. On shapes whose paths already agree the push only moves them,
+    differently on each shape. Which one a set of shapes needs is decided before any map is fitted,
+    by the map their cuts give for free: the identity of the disk between the parameterisations
+    (the keypoints sit at the same angles on every disk). Its log-mean symmetric Dirichlet
+    (:func:`disk_map_log_distortion`) measures how well the disks correspond over the bulk of the
+    surface; the plain mean is ruled by a few faces that the map's optimisation fixes anyway. On the
+    map benchmark's pairs it ranks the cuts as the optimised maps do (the chain for cow → spot,
+    α = 4 for the ants). The rule is ours, not the paper's (whose shapes are cut by hand).
+
+    ``paths``: K ≥ 2 mesh files; ``cuts``: one keypoint file or
+    :class:`~neuralatlas.io.keypoints.Keypoints` per shape (rows in one common order, as
+    :func:`~neuralatlas.cli.common.ordered_cuts` leaves them). The score of a spread is the mean of
+    :func:`disk_map_log_distortion` from shape 0 to each other shape; ties keep the earlier candidate.
+    Shapes that are not cut through their keypoints (open or of higher genus: ``prepare`` ignores the
+    keypoints) are prepared once and returned with ``spread=None``. ``callback(α, score)`` is called
+    after each candidate.
+    """
+    if len(paths) < 2 or len(paths) != len(cuts):
+        raise ValueError("choose_cut_spread: give two or more shapes and one cut per shape")
+    if not candidates:
+        raise ValueError("choose_cut_spread: no candidate spreads")
+    best, scores = None, {}
+    for a in candidates:
+        surfaces = [prepare(p, cut_through=c, cut_spread=float(a), command=command) for p, c in zip(paths, cuts)]
+        if any(s.meta["cut"].get("landmarks") is None for s in surfaces):
+            return CutChoice(spread=None, surfaces=surfaces, scores={})
+        scores[float(a)] = float(np.mean([disk_map_log_distortion(surfaces[0], s) for s in surfaces[1:]]))
+        if callback is not None:
+            callback(float(a), scores[float(a)])
+        if best is None or scores[float(a)] < scores[best[0]]:
+            best = (float(a), surfaces)
+    return CutChoice(spread=best[0], surfaces=best[1], scores=scores)
+
+
 def _png_bytes(image: np.ndarray) -> bytes:
     from PIL import Image
 
@@ -91,7 +199,7 @@ def _png_bytes(image: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def _cut_through(cleaned, top, keypoints, notes: list):
+def _cut_through(cleaned, top, keypoints, notes: list, spread: float):
     """Cleaned-mesh vertices of the cut keypoints and the cut edges through them (closed genus 0)."""
     from scipy.spatial import cKDTree
 
@@ -116,7 +224,7 @@ def _cut_through(cleaned, top, keypoints, notes: list):
         d, c = cKDTree(cleaned.V).query(kp.points)
         if (d > 0.02 * diag).any():
             raise KeypointError(f"{kp.source}: a cut keypoint is {d.max() / diag:.3g} of the diagonal from the mesh")
-    return np.asarray(c, dtype=np.int64), path_through_vertices(cleaned.V, cleaned.F, c)
+    return np.asarray(c, dtype=np.int64), path_through_vertices(cleaned.V, cleaned.F, c, spread=spread)
 
 
 def _landmark_boundary(cut, c: np.ndarray, V: np.ndarray):
@@ -155,7 +263,8 @@ def _naming(path) -> Iterator[None]:
 
 
 def prepare(path: str | Path, *, boundary: str = "circle", texture: str | Path | None = None,
-            slim_iterations: int = 20, command: Optional[str] = None, cut_through=None) -> PreparedSurface:
+            slim_iterations: int = 20, command: Optional[str] = None, cut_through=None,
+            cut_spread: float = CUT_SPREAD) -> PreparedSurface:
     """Turn a mesh file into a prepared surface.
 
     Parameters
@@ -176,6 +285,11 @@ def prepare(path: str | Path, *, boundary: str = "circle", texture: str | Path |
         genus-0 surfaces: the cut runs along shortest paths through the keypoints in
         order, which land on the circle at equally spaced angles (k₁, …, k_n, k_{n−1}, …, k₂),
         so two shapes cut through corresponding keypoints get consistent disks.
+    cut_spread
+        With ``cut_through``: how far each path of the cut is kept off the paths before it (α of
+        :func:`~neuralatlas.geometry.cut.path_through_vertices`; 0 = plain shortest paths). A path
+        that leaves a limb's tip then runs down the far side of the limb from the one that came in,
+        so two shapes split each limb alike.
 
     Returns
     -------
@@ -207,7 +321,7 @@ def prepare(path: str | Path, *, boundary: str = "circle", texture: str | Path |
     if cut_through is not None:
         if boundary != "circle":
             raise ParameterizationError("--cut-through works with the circle boundary")
-        c, cut_edges = _cut_through(cleaned, top_before, cut_through, mesh.notes)
+        c, cut_edges = _cut_through(cleaned, top_before, cut_through, mesh.notes, cut_spread)
     with _naming(path):
         cut = cut_to_disk(cleaned.V, cleaned.F, cut_edges=cut_edges)
     if cut_edges is not None:
@@ -254,7 +368,7 @@ def prepare(path: str | Path, *, boundary: str = "circle", texture: str | Path |
         "cleaning": cleaned.log,
         "topology_before": top_before.as_dict(),
         "cut": {"method": cut.method, "cut_edges": int(cut.cut_edges.shape[0]), "seam_edges": int(seam.shape[0]),
-                "landmarks": landmarks},
+                "landmarks": landmarks, **({"spread": float(cut_spread)} if c is not None else {})},
         "parameterization": {"boundary": boundary, "init": uvres.init, "slim_iterations": uvres.slim_iterations,
                              "log": uvres.log},
         "summary": {

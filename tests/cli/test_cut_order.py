@@ -75,3 +75,22 @@ def test_map_command_reports_the_order(two_spheres, tmp_path):
     assert rc == 0
     doc = json.loads(buf.getvalue())
     assert any("cut through the keypoints in the order" in n for n in doc["cleaning"])
+    # --cut-spread auto (the default): every candidate scored, the least kept, said and recorded
+    scores = {float(a): v for a, v in doc["cut_spread"]["scores"].items()}
+    assert sorted(scores) == [0.0, 1.0, 4.0]
+    assert doc["cut_spread"]["spread"] == min(scores, key=scores.get)
+    assert any(n.startswith("cut spread ") for n in doc["cleaning"])
+    from neuralatlas.maps.pair import SurfacePair
+
+    pair = SurfacePair.load(tmp_path / "p.npz")
+    assert pair.meta["cut_spread"]["spread"] == doc["cut_spread"]["spread"]
+    assert pair.src.surface.meta["cut"]["spread"] == doc["cut_spread"]["spread"]
+    # a number fixes it: nothing to choose, the cut made with it
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["map", paths[0], paths[1], "-o", str(tmp_path / "q.npz"), "--keypoints-src", files[0],
+                   "--keypoints-tgt", files[1], "--fit-budget", "1", "--steps", "2", "--no-preview", "--json",
+                   "--quiet", "--cut-spread", "2.5"])
+    assert rc == 0
+    assert "cut_spread" not in json.loads(buf.getvalue())
+    assert SurfacePair.load(tmp_path / "q.npz").tgt.surface.meta["cut"]["spread"] == 2.5

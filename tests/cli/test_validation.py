@@ -70,6 +70,14 @@ BAD_OPTIONS = [
     (["prune", "{npz}", "--amount", "2", "-o", "{tmp}/q.npz"], "--amount"),
     (["atlas", "{mesh}", "-o", "{tmp}/a.npz", "--mesh-resolution", "0"], "--mesh-resolution"),
     (["collection", "{mesh}", "{mesh}", "--keypoints", "{kp}", "{kp}", "-o", "{tmp}/c", "--steps", "0"], "--steps"),
+    (["prepare", "{mesh}", "-o", "{tmp}/p.npz", "--cut-through", "{kp}", "--cut-spread", "-1"], "--cut-spread"),
+    (["prepare", "{mesh}", "-o", "{tmp}/p.npz", "--cut-through", "{kp}", "--cut-spread", "nan"], "--cut-spread"),
+    (["prepare", "{mesh}", "-o", "{tmp}/p.npz", "--cut-spread", "1"], "--cut-spread"),   # no cut to spread
+    (["map", "{mesh}", "{mesh}", "-o", "{tmp}/m.npz", "--cut-spread", "1"], "--cut-spread"),
+    (["map", "{mesh}", "{mesh}", "-o", "{tmp}/m.npz", "--keypoints-src", "{kp}", "--keypoints-tgt", "{kp}",
+      "--cut-spread", "inf"], "--cut-spread"),
+    (["collection", "{mesh}", "{mesh}", "--keypoints", "{kp}", "{kp}", "-o", "{tmp}/c", "--cut-spread", "-0.5"],
+     "--cut-spread"),
 ]
 
 

@@ -7,8 +7,9 @@ from pathlib import Path
 
 from .checks import MAX_STEPS, UsageError
 from .common import (ExportFile, InputFile, OutputDir, OutputTransaction, Progress, add_cut_order_option,
-                     add_device_option, add_export_options, add_seed_option, count, export_into, map_for,
-                     ordered_cuts, positive, progress_enabled, report, resolve_device, warn)
+                     add_cut_spread_option, add_device_option, add_export_options, add_seed_option, count, export_into,
+                     map_for, ordered_cuts, positive, prepared_for_cut_spread, progress_enabled, report,
+                     resolve_device, warn)
 
 __all__ = ["register", "cmd_collection", "is_collection", "shape_index"]
 
@@ -88,8 +89,9 @@ def cmd_collection(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     notes: list[str] = []
     cuts = ordered_cuts(args.shapes, cuts, args.cut_order, notes)
-    maps = [map_for(p, c, args.fit_budget, args.seed, args.command_line, device=args.device, notes=notes)
-            for p, c in zip(args.shapes, cuts)]
+    surfaces, spread = prepared_for_cut_spread(args.shapes, cuts, args.cut_spread, args.command_line, notes)
+    maps = [map_for(p, c, args.fit_budget, args.seed, args.command_line, device=args.device, notes=notes,
+                    cut_spread=args.cut_spread, surface=s) for p, c, s in zip(args.shapes, cuts, surfaces)]
     names = [Path(p).name.split(".")[0] for p in args.shapes]
     if len(set(names)) != len(names):
         names = [f"{i}_{n}" for i, n in enumerate(names)]
@@ -98,6 +100,8 @@ def cmd_collection(args: argparse.Namespace) -> int:
                              baseline_budget_s=args.baseline_budget, names=names, samples=args.samples,
                              callback=bar.step)
     col.meta["command"] = args.command_line
+    if spread is not None:
+        col.meta["cut_spread"] = spread
     m = col.meta["metrics"]
     doc = {"output": str(out), "file": str(out / "collection.npz"), "shapes": names, **_summary(m),
            "iterations": m["iterations"], "pairs_per_step": m["pairs_per_step"],
@@ -108,7 +112,7 @@ def cmd_collection(args: argparse.Namespace) -> int:
            "baselines": {name: {**_summary(b), "pairs": {key: {x: r.get(x) for x in (
                "d_iso_median", "flipped_fraction", "keypoint_error_rel", "heldout_keypoint_error_rel") if x in r}
                for key, r in b["pairs"].items()}} for name, b in (m.get("baselines") or {}).items()},
-           "warnings": col.meta["warnings"], "cleaning": notes}
+           "warnings": col.meta["warnings"], "cleaning": notes, **({"cut_spread": spread} if spread is not None else {})}
     for w in col.meta["warnings"]:
         warn(w)
     with OutputTransaction() as tx:
@@ -162,6 +166,7 @@ def register(sub, common: argparse.ArgumentParser) -> argparse.ArgumentParser:
     sc.add_argument("--cut-through", nargs="+", metavar="FILE",
                     help="ordered keypoints to cut closed shapes through, one file per shape (default: --keypoints)")
     add_cut_order_option(sc)
+    add_cut_spread_option(sc, auto=True)
     sc.add_argument("--heldout", nargs="+", metavar="FILE", help="keypoints only measured, one file per shape")
     sc.add_argument("--energy", choices=["iso", "conf"], default="iso")
     sc.add_argument("--preset", choices=["fast", "paper"], default="fast")

@@ -25,7 +25,7 @@ from .transaction import OutputTransaction
 __all__ = ["EXIT_USER_ERROR", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "json_safe", "print_json", "report",
            "preview_path", "add_common_options", "add_device_option", "add_seed_option", "deprecated_alias",
            "resolve_device", "call_with_device", "progress_enabled", "Progress", "cleaning_notes", "warn",
-           "load_map", "load_or_prepare", "map_for", "add_cut_order_option", "ordered_cuts", "CheckError", "UsageError", "count", "finite", "positive",
+           "load_map", "load_or_prepare", "map_for", "add_cut_order_option", "add_cut_spread_option", "prepared_for_cut_spread", "ordered_cuts", "CheckError", "UsageError", "count", "finite", "positive",
            "seed_type", "validate", "InputFile", "InputPath", "OutputFile", "OutputDir", "ExportFile", "Distinct",
            "OutputTransaction", "read_image", "MAX_STEPS", "MAX_SEED", "add_export_options", "export_into"]
 
@@ -278,7 +278,11 @@ def load_or_prepare(path: str, command_line: Optional[str], notes: Optional[list
     from ..preparation import prepare
     from ..prepared import PreparedSurface
 
-    if path.endswith(".npz"):
+    if surface is not None:
+        surf = surface
+        if notes is not None:
+            notes.extend(f"{Path(path).name}: {n}" for n in cleaning_notes(surf))
+    elif path.endswith(".npz"):
         kind = read_meta(path).get("kind")
         if kind != "prepared_surface":
             from ..errors import FormatError
@@ -297,6 +301,48 @@ def add_cut_order_option(parser: argparse.ArgumentParser) -> None:
                         help="order of the keypoints the closed shapes are cut through: auto (default) = the "
                              "shortest chain on all shapes together, neighbouring keypoints joined; given = "
                              "the files' row order")
+
+
+def add_cut_spread_option(parser: argparse.ArgumentParser, *, auto: bool = False) -> None:
+    """``--cut-spread α`` on the commands that cut closed shapes through keypoints (``auto`` where there are
+    several shapes to compare: :func:`~neuralatlas.preparation.choose_cut_spread`)."""
+    number = finite(0.0, 100.0)
+
+    def spread(text: str):
+        return "auto" if auto and text == "auto" else number(text)
+
+    spread.__name__ = "spread"
+    what = ("keep each path of a cut through keypoints off the paths before it, so that a path leaving a limb's "
+            "tip runs down the far side of the limb and shapes split their limbs alike: 0..100, 0 = plain "
+            "shortest paths")
+    if auto:
+        parser.add_argument("--cut-spread", type=spread, default=None, metavar="auto|ALPHA",
+                            help=what + "; auto (default) = the one of 0, 1, 4 whose cuts make the shapes' disks "
+                                        "correspond best (recorded in the output)")
+    else:
+        parser.add_argument("--cut-spread", type=spread, default=None, metavar="ALPHA", help=what + " (default 0)")
+
+
+def prepared_for_cut_spread(paths, cuts, spread, command_line: Optional[str], notes: Optional[list] = None):
+    """The shapes prepared with the cut spread ``--cut-spread auto`` picks, and the choice (as a dict).
+
+    Only meshes all cut through keypoints are compared; otherwise (a fitted map or prepared surface among
+    the inputs, a shape without cut keypoints, or a number given) nothing is prepared here: returns
+    ``([None] * K, None)`` and each shape is prepared as usual.
+    """
+    nothing = [None] * len(paths), None
+    if spread not in (None, "auto") or any(c is None for c in cuts) or any(str(p).endswith(".npz") for p in paths):
+        return nothing
+    from ..preparation import choose_cut_spread
+
+    choice = choose_cut_spread(paths, cuts, command=command_line)
+    if choice.spread is None:
+        return choice.surfaces, None
+    if notes is not None:
+        notes.append(f"cut spread {choice.spread:g} (auto: the disks' log-mean distortion was "
+                     + ", ".join(f"{v:.2f} at {a:g}" for a, v in choice.scores.items())
+                     + "; --cut-spread ALPHA fixes it)")
+    return choice.surfaces, choice.as_dict()
 
 
 def ordered_cuts(paths, cuts, mode: str, notes: Optional[list] = None) -> list:
@@ -322,13 +368,18 @@ def ordered_cuts(paths, cuts, mode: str, notes: Optional[list] = None) -> list:
 
 
 def map_for(path: str, cut, fit_budget: float, seed: int, command_line: Optional[str], *, device: str = "cpu",
-            notes: Optional[list] = None, fit_steps: Optional[int] = None):
-    """A fitted map from a map file, or prepared (cut through ``cut``) and fitted from a mesh."""
+            notes: Optional[list] = None, fit_steps: Optional[int] = None, cut_spread=None, surface=None):
+    """A fitted map from a map file, or prepared (cut through ``cut``, ``cut_spread`` a number or None for the
+    default) and fitted from a mesh; ``surface``: the mesh's PreparedSurface, when it was prepared already."""
     from ..io.npzfile import read_meta
     from ..maps import fit_surface_map, preset
     from ..preparation import prepare
 
-    if path.endswith(".npz"):
+    if surface is not None:
+        surf = surface
+        if notes is not None:
+            notes.extend(f"{Path(path).name}: {n}" for n in cleaning_notes(surf))
+    elif path.endswith(".npz"):
         kind = read_meta(path).get("kind")
         if kind == "neural_surface_map":
             return load_map(path, device=device)
@@ -341,7 +392,8 @@ def map_for(path: str, cut, fit_budget: float, seed: int, command_line: Optional
 
             raise FormatError(f"{path}: is a {kind!r} file, expected a mesh or a fitted map")
     else:
-        surf = prepare(path, cut_through=cut, command=command_line)
+        surf = prepare(path, cut_through=cut, command=command_line,
+                       **({"cut_spread": cut_spread} if cut_spread not in (None, "auto") else {}))
         if notes is not None:
             notes.extend(f"{Path(path).name}: {n}" for n in cleaning_notes(surf))
     over = {"budget_s": fit_budget}

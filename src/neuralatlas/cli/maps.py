@@ -7,8 +7,8 @@ from pathlib import Path
 
 from .checks import MAX_STEPS, UsageError
 from .common import (Distinct, ExportFile, InputFile, InputPath, OutputDir, OutputFile, OutputTransaction, Progress,
-                     add_cut_order_option, add_device_option, add_export_options, add_seed_option, count,
-                     deprecated_alias, export_into, map_for, ordered_cuts, positive, preview_path, print_json, progress_enabled, report, resolve_device, warn)
+                     add_cut_order_option, add_cut_spread_option, add_device_option, add_export_options,
+                     add_seed_option, count, prepared_for_cut_spread, deprecated_alias, export_into, map_for, ordered_cuts, positive, preview_path, print_json, progress_enabled, report, resolve_device, warn)
 
 __all__ = ["register", "cmd_map", "cmd_transfer", "transfer_with_pair"]
 
@@ -25,6 +25,8 @@ def _map_rules(args) -> None:
         raise UsageError("give both --heldout-src and --heldout-tgt, or neither")
     if args.target is not None and (args.keypoints_tgt or args.cut_through_tgt or args.heldout_tgt):
         raise UsageError("--target names an analytic surface: its keypoints cannot be given as files")
+    if args.cut_spread is not None and not (args.keypoints_src or args.cut_through_src):
+        raise UsageError("--cut-spread shapes a cut through keypoints: give --keypoints-src/-tgt or --cut-through-src/-tgt")
     args.device = resolve_device(args.device)
 
 
@@ -48,15 +50,23 @@ def cmd_map(args: argparse.Namespace) -> int:
                       **({"jacobians": args.jacobians} if args.jacobians else {}))
     notes: list[str] = []
     cut_src, cut_tgt = args.cut_through_src or args.keypoints_src, args.cut_through_tgt or args.keypoints_tgt
+    surfaces, spread = [None, None], None
     if args.target is None:
         cut_src, cut_tgt = ordered_cuts([args.src, args.tgt], [cut_src, cut_tgt], args.cut_order, notes)
-    src = map_for(args.src, cut_src, args.fit_budget, args.seed, args.command_line, device=args.device, notes=notes)
+        surfaces, spread = prepared_for_cut_spread([args.src, args.tgt], [cut_src, cut_tgt], args.cut_spread,
+                                                   args.command_line, notes)
+    src = map_for(args.src, cut_src, args.fit_budget, args.seed, args.command_line, device=args.device, notes=notes,
+                  cut_spread=args.cut_spread, surface=surfaces[0])
     tgt = (analytic_target(args.target) if args.target else
-           map_for(args.tgt, cut_tgt, args.fit_budget, args.seed, args.command_line, device=args.device, notes=notes))
+           map_for(args.tgt, cut_tgt, args.fit_budget, args.seed, args.command_line, device=args.device, notes=notes,
+                   cut_spread=args.cut_spread, surface=surfaces[1]))
     with Progress("map", enabled=progress_enabled(args), steps=args.steps, budget_s=args.budget) as bar:
         pair = map_surfaces(src, tgt, kps, kpt, cfg, seed=args.seed, heldout=held, callback=bar.step)
     pair.meta["command"] = args.command_line
-    doc = {"output": args.output, **pair.meta["metrics"], "warnings": pair.meta["warnings"], "cleaning": notes}
+    if spread is not None:
+        pair.meta["cut_spread"] = spread
+    doc = {"output": args.output, **pair.meta["metrics"], "warnings": pair.meta["warnings"], "cleaning": notes,
+           **({"cut_spread": spread} if spread is not None else {})}
     for w in pair.meta["warnings"]:
         warn(w)
     with OutputTransaction() as tx:
@@ -233,6 +243,7 @@ def register(sub, common) -> None:
     deprecated_alias(sm, "--cut-src", "--cut-through-src", "cut_through_src")
     deprecated_alias(sm, "--cut-tgt", "--cut-through-tgt", "cut_through_tgt")
     add_cut_order_option(sm)
+    add_cut_spread_option(sm, auto=True)
     sm.add_argument("--heldout-src", metavar="FILE", help="keypoints used only to measure the error")
     sm.add_argument("--heldout-tgt", metavar="FILE")
     sm.add_argument("--energy", choices=["iso", "conf"], default="iso")

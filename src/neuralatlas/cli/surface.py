@@ -6,8 +6,8 @@ import time
 from pathlib import Path
 
 from .checks import MAX_RESOLUTION, MAX_SLIM_ITERATIONS, MAX_STEPS
-from .common import (ExportFile, InputFile, OutputDir, OutputFile, OutputTransaction, Progress, add_device_option,
-                     add_export_options, add_seed_option, cleaning_notes, count, export_into, load_map,
+from .common import (ExportFile, InputFile, OutputDir, OutputFile, OutputTransaction, Progress,
+                     add_cut_spread_option, add_device_option, add_export_options, add_seed_option, cleaning_notes, count, export_into, load_map,
                      load_or_prepare, positive, preview_path, progress_enabled, report, resolve_device)
 
 __all__ = ["register", "cmd_prepare", "cmd_fit", "cmd_eval", "cmd_export", "cmd_parametrize"]
@@ -43,7 +43,8 @@ def cmd_prepare(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     surf = prepare(args.mesh, boundary=args.boundary, texture=args.texture, slim_iterations=args.slim_iterations,
-                   command=args.command_line, cut_through=args.cut_through)
+                   command=args.command_line, cut_through=args.cut_through,
+                   **({"cut_spread": args.cut_spread} if args.cut_spread is not None else {}))
     out = Path(args.output)
     doc = dict(surf.meta["summary"])
     with OutputTransaction() as tx:
@@ -224,6 +225,7 @@ def register(sub, common) -> None:
     sp.add_argument("--cut-through", metavar="FILE",
                     help="ordered keypoints (vertex ids, x y z points or .vts) to cut a closed genus-0 mesh through; "
                          "they land on the circle at equal angles (circle boundary only)")
+    add_cut_spread_option(sp)
     sp.add_argument("--slim-iterations", type=count(0, MAX_SLIM_ITERATIONS), default=20,
                     help="SLIM refinement iterations, 0..1e5 (default 20)")
     sp.add_argument("--no-preview", action="store_true", help="skip the PNG preview")
@@ -311,3 +313,5 @@ def _no_cut_with(args) -> None:
 
     if args.cut_through and args.boundary != "circle":
         raise UsageError("--cut-through works with --boundary circle only")
+    if args.cut_spread is not None and not args.cut_through:
+        raise UsageError("--cut-spread shapes a cut through keypoints: give --cut-through too")

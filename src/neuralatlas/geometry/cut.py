@@ -192,12 +192,23 @@ def cut_graph(V: np.ndarray, F: np.ndarray, *, hidden_weight: float = 0.1) -> tu
     return np.unique(cut, axis=0), method
 
 
-def path_through_vertices(V: np.ndarray, F: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+def path_through_vertices(V: np.ndarray, F: np.ndarray, vertices: np.ndarray, *, spread: float = 0.0) -> np.ndarray:
     """Edges of a simple path through ``vertices`` (K,) in order: shortest edge paths between
     consecutive ones, each avoiding the vertices already used. Returns (#C, 2) sorted pairs.
 
     Cutting a closed genus-0 surface along it puts the K vertices on the
     disk boundary in order (the inner ones twice, once per side of the cut).
+
+    ``spread`` = α ≥ 0 keeps each path after the first off the cut so far: its edges weigh
+
+        w_e · (1 + α ℓ / (d_e + ℓ/2)),
+
+    w_e the edge's length, ℓ the median edge length and d_e the mean of its endpoints' edge-graph
+    distances to the vertices already cut (edges next to the cut cost 1 + 2α times their length, edges
+    far from it about their length). A path that leaves an inner keypoint at the tip of a limb then
+    runs down the far side of the limb from the path that came in, so the two split the limb's
+    circumference about in half on every shape, where plain shortest paths (α = 0) split it into
+    strips whose widths each shape picks on its own, and two shapes' disks stop corresponding there.
     """
     F = np.asarray(F, dtype=np.int64)
     vertices = [int(v) for v in vertices]
@@ -205,10 +216,14 @@ def path_through_vertices(V: np.ndarray, F: np.ndarray, vertices: np.ndarray) ->
         raise TopologyError("a cut through keypoints needs at least 2 keypoints")
     if len(set(vertices)) != len(vertices):
         raise TopologyError("the cut keypoints must be distinct vertices")
+    if not (np.isfinite(spread) and spread >= 0):
+        raise ValueError(f"spread must be a finite number ≥ 0, got {spread!r}")
     E, _, _ = unique_edges(F)
     w = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    ell = float(np.median(w))
     nv = V.shape[0]
     used = np.zeros(nv, dtype=bool)
+    full = None  # the whole edge graph (distances to the cut so far), built when first needed
     cut = []
     for a, b in zip(vertices[:-1], vertices[1:]):
         blocked = used.copy()
@@ -216,10 +231,13 @@ def path_through_vertices(V: np.ndarray, F: np.ndarray, vertices: np.ndarray) ->
         for v in vertices:  # later keypoints are not to be crossed either
             if v not in (a, b):
                 blocked[v] = True
+        wk = w
+        if spread > 0 and used.any():
+            full = _edge_graph(E, w, nv) if full is None else full
+            d = dijkstra(full, indices=np.flatnonzero(used), min_only=True)
+            wk = w * (1.0 + spread * ell / (0.5 * (d[E[:, 0]] + d[E[:, 1]]) + 0.5 * ell))
         keep = ~(blocked[E[:, 0]] | blocked[E[:, 1]])
-        Ek, wk = E[keep], w[keep]
-        G = sp.coo_matrix((np.r_[wk, wk], (np.r_[Ek[:, 0], Ek[:, 1]], np.r_[Ek[:, 1], Ek[:, 0]])),
-                          shape=(nv, nv)).tocsr()
+        G = _edge_graph(E[keep], wk[keep], nv)
         dist, pred = dijkstra(G, indices=a, return_predecessors=True)
         if not np.isfinite(dist[b]):
             raise TopologyError(f"no path from keypoint vertex {a} to {b} that avoids the earlier cut")
@@ -227,6 +245,11 @@ def path_through_vertices(V: np.ndarray, F: np.ndarray, vertices: np.ndarray) ->
         used[path] = True
         cut.extend(zip(path[:-1], path[1:]))
     return np.unique(np.sort(np.asarray(cut, dtype=np.int64), axis=1), axis=0)
+
+
+def _edge_graph(E: np.ndarray, w: np.ndarray, n: int) -> sp.csr_matrix:
+    """The symmetric (n, n) sparse graph of edges E (#E, 2) with weights w (#E,)."""
+    return sp.coo_matrix((np.r_[w, w], (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(n, n)).tocsr()
 
 
 def cut_to_disk(V: np.ndarray, F: np.ndarray, *, cut_edges: np.ndarray | None = None,
