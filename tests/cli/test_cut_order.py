@@ -85,6 +85,10 @@ def test_map_command_reports_the_order(two_spheres, tmp_path):
     pair = SurfacePair.load(tmp_path / "p.npz")
     assert pair.meta["cut_spread"]["spread"] == doc["cut_spread"]["spread"]
     assert pair.src.surface.meta["cut"]["spread"] == doc["cut_spread"]["spread"]
+    from neuralatlas.viz.pair_sections import _cut_sentence   # what the report says about the cut
+
+    said = _cut_sentence(pair)
+    assert f"spread α = {doc['cut_spread']['spread']:g}" in said and "--cut-spread auto" in said
     # a number fixes it: nothing to choose, the cut made with it
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):

@@ -309,7 +309,12 @@ def add_cut_spread_option(parser: argparse.ArgumentParser, *, auto: bool = False
     number = finite(0.0, 100.0)
 
     def spread(text: str):
-        return "auto" if auto and text == "auto" else number(text)
+        if auto and text == "auto":
+            return "auto"
+        try:
+            return number(text)
+        except argparse.ArgumentTypeError as e:
+            raise argparse.ArgumentTypeError(f"{e}; give auto or a number in [0, 100]" if auto else str(e)) from None
 
     spread.__name__ = "spread"
     what = ("keep each path of a cut through keypoints off the paths before it, so that a path leaving a limb's "

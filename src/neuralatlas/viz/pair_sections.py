@@ -32,6 +32,20 @@ _PAIR_SHOWN = {"d_iso_median", "d_iso_mean", "d_conf_median", "flipped_fraction"
                "seconds", "iterations", "eval_seconds"}
 
 
+def _cut_sentence(pair) -> str:
+    """How the two shapes were cut through their keypoints (the spread, and how it was chosen), or ''."""
+    spreads = [((getattr(m, "surface", None) and m.surface.meta or {}).get("cut") or {}).get("spread")
+               for m in (pair.src, pair.tgt)]
+    if spreads[0] is None:
+        return ""
+    choice = (pair.meta or {}).get("cut_spread")
+    text = f" Both shapes are cut through the keypoints with spread α = {spreads[0]:g}"
+    if choice and choice.get("scores"):
+        text += (" (--cut-spread auto: the disks' log-mean distortion was "
+                 + ", ".join(f"{v:.2f} at α = {a}" for a, v in choice["scores"].items()) + ")")
+    return text + "."
+
+
 def add_surface_map_pair_sections(rep: Report, pair, *, name: Optional[str] = None, mesh: bool = True,
                                   baked=None) -> Report:
     """A keypoint-constrained map f: S → T (:class:`~neuralatlas.maps.pair.SurfacePair`).
@@ -59,7 +73,7 @@ def add_surface_map_pair_sections(rep: Report, pair, *, name: Optional[str] = No
                     f"({cfg.get('name', '?')} preset, {m.get('iterations', '?')} iterations in {m.get('seconds', '?')} s) "
                     f"under {kp.get('constraints', 0)} constraints: {kp.get('landmarks', 0)} boundary landmarks (the copies of "
                     f"the keypoints the cut passes through) and {kp.get('constraints', 0) - kp.get('landmarks', 0)} "
-                    "interior keypoints.")
+                    "interior keypoints." + _cut_sentence(pair))
 
     def row(r):
         out = {"D_iso median": r.get("d_iso_median"), "D_iso mean": r.get("d_iso_mean"),
