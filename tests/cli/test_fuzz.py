@@ -57,7 +57,8 @@ OUT_PATHS = ["new.npz", "res.npz", "alias.npz", "mesh.obj", "folder", "plain/x.n
 # command → (positional inputs, {option: kind}); kinds: num, in, out, dir, flag, or a list of choices
 COMMANDS = {
     "prepare": (["in"], {"-o": "out", "--boundary": ["circle", "square", "free", "tri"], "--texture": "in",
-                         "--cut-through": "in", "--slim-iterations": "num", "--export": "out", "--report": "dir"}),
+                         "--cut-through": "in", "--cut-spread": "num", "--slim-iterations": "num", "--export": "out",
+                         "--report": "dir"}),
     "fit": (["in"], {"-o": "out", "--budget": "num", "--steps": "num", "--seed": "num",
                      "--device": ["auto", "cpu", "bogus"], "--resume": "in", "--checkpoint": "out", "--report": "dir"}),
     "eval": (["in"], {"--samples": "num", "--resolution": "num", "--seed": "num"}),
@@ -66,7 +67,8 @@ COMMANDS = {
     "info": (["in"], {}),
     "map": (["in", "in"], {"-o": "out", "--keypoints-src": "in", "--keypoints-tgt": "in", "--heldout-src": "in",
                            "--heldout-tgt": "in", "--budget": "num", "--fit-budget": "num", "--steps": "num",
-                           "--seed": "num", "--export": "out", "--report": "dir"}),
+                           "--seed": "num", "--export": "out", "--report": "dir",
+                           "--cut-spread": ["auto", "0", "4", "-1", "nan", "x"]}),
     "transfer": (["in"], {"--points": "in", "--dense": "out", "--texture-out": "dir"}),
     "demo": ([], {"-o": "dir", "--seed": "num"}),
     "atlas": (["in"], {"-o": "out", "--budget": "num", "--steps": "num", "--samples": "num", "--points": "num",
@@ -79,7 +81,8 @@ COMMANDS = {
                        "--steps": "num", "--seed": "num"}),
     "report": (["in"], {"-o": "dir"}),
     "collection": (["in", "in"], {"-o": "dir", "--keypoints": "in2", "--budget": "num", "--steps": "num",
-                                  "--samples": "num", "--seed": "num", "--shapes-per-step": "num"}),
+                                  "--samples": "num", "--seed": "num", "--shapes-per-step": "num",
+                                  "--cut-spread": ["auto", "1", "1e9"]}),
 }
 
 

@@ -197,6 +197,9 @@ def test_cli_collection_and_transfer(shapes, tmp_path):
     assert {"d_iso_median", "flipped_fraction", "keypoint_error_rel"} <= set(doc["pairs"]["0->1"])
     assert doc.get("cycle_error_rel_max") is None  # no triangle with two shapes
     assert "proxy" in doc["baselines"] and (out / "collection.png").stat().st_size > 10_000
+    # --cut-spread auto (the default): the spread whose disks correspond best, recorded with every score
+    scores = {float(a): v for a, v in doc["cut_spread"]["scores"].items()}
+    assert sorted(scores) == [0.0, 1.0, 4.0] and doc["cut_spread"]["spread"] == min(scores, key=scores.get)
     pts = tmp_path / "pts.txt"
     pts.write_text("0\n17\n")
     r = subprocess.run([sys.executable, "-m", "neuralatlas", "transfer", str(out), "--from", "1", "--to", "0",
