@@ -112,7 +112,8 @@ def cmd_collection(args: argparse.Namespace) -> int:
            "baselines": {name: {**_summary(b), "pairs": {key: {x: r.get(x) for x in (
                "d_iso_median", "flipped_fraction", "keypoint_error_rel", "heldout_keypoint_error_rel") if x in r}
                for key, r in b["pairs"].items()}} for name, b in (m.get("baselines") or {}).items()},
-           "warnings": col.meta["warnings"], "cleaning": notes, **({"cut_spread": spread} if spread is not None else {})}
+           "warnings": col.meta["warnings"], "cleaning": notes,
+           **({"cut_spread": spread} if spread is not None else {})}
     for w in col.meta["warnings"]:
         warn(w)
     with OutputTransaction() as tx:

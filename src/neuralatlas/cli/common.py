@@ -25,7 +25,8 @@ from .transaction import OutputTransaction
 __all__ = ["EXIT_USER_ERROR", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "json_safe", "print_json", "report",
            "preview_path", "add_common_options", "add_device_option", "add_seed_option", "deprecated_alias",
            "resolve_device", "call_with_device", "progress_enabled", "Progress", "cleaning_notes", "warn",
-           "load_map", "load_or_prepare", "map_for", "add_cut_order_option", "add_cut_spread_option", "prepared_for_cut_spread", "ordered_cuts", "CheckError", "UsageError", "count", "finite", "positive",
+           "load_map", "load_or_prepare", "map_for", "add_cut_order_option", "add_cut_spread_option",
+           "prepared_for_cut_spread", "ordered_cuts", "CheckError", "UsageError", "count", "finite", "positive",
            "seed_type", "validate", "InputFile", "InputPath", "OutputFile", "OutputDir", "ExportFile", "Distinct",
            "OutputTransaction", "read_image", "MAX_STEPS", "MAX_SEED", "add_export_options", "export_into"]
 
@@ -278,11 +279,7 @@ def load_or_prepare(path: str, command_line: Optional[str], notes: Optional[list
     from ..preparation import prepare
     from ..prepared import PreparedSurface
 
-    if surface is not None:
-        surf = surface
-        if notes is not None:
-            notes.extend(f"{Path(path).name}: {n}" for n in cleaning_notes(surf))
-    elif path.endswith(".npz"):
+    if path.endswith(".npz"):
         kind = read_meta(path).get("kind")
         if kind != "prepared_surface":
             from ..errors import FormatError

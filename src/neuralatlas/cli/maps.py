@@ -8,7 +8,9 @@ from pathlib import Path
 from .checks import MAX_STEPS, UsageError
 from .common import (Distinct, ExportFile, InputFile, InputPath, OutputDir, OutputFile, OutputTransaction, Progress,
                      add_cut_order_option, add_cut_spread_option, add_device_option, add_export_options,
-                     add_seed_option, count, prepared_for_cut_spread, deprecated_alias, export_into, map_for, ordered_cuts, positive, preview_path, print_json, progress_enabled, report, resolve_device, warn)
+                     add_seed_option, count, deprecated_alias, export_into, map_for, ordered_cuts, positive,
+                     prepared_for_cut_spread, preview_path, print_json, progress_enabled, report, resolve_device,
+                     warn)
 
 __all__ = ["register", "cmd_map", "cmd_transfer", "transfer_with_pair"]
 
@@ -26,7 +28,8 @@ def _map_rules(args) -> None:
     if args.target is not None and (args.keypoints_tgt or args.cut_through_tgt or args.heldout_tgt):
         raise UsageError("--target names an analytic surface: its keypoints cannot be given as files")
     if args.cut_spread is not None and not (args.keypoints_src or args.cut_through_src):
-        raise UsageError("--cut-spread shapes a cut through keypoints: give --keypoints-src/-tgt or --cut-through-src/-tgt")
+        raise UsageError("--cut-spread shapes a cut through keypoints: give --keypoints-src/-tgt or "
+                         "--cut-through-src/-tgt")
     args.device = resolve_device(args.device)
 
 

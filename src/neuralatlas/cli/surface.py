@@ -7,7 +7,8 @@ from pathlib import Path
 
 from .checks import MAX_RESOLUTION, MAX_SLIM_ITERATIONS, MAX_STEPS
 from .common import (ExportFile, InputFile, OutputDir, OutputFile, OutputTransaction, Progress,
-                     add_cut_spread_option, add_device_option, add_export_options, add_seed_option, cleaning_notes, count, export_into, load_map,
+                     add_cut_spread_option, add_device_option, add_export_options, add_seed_option, cleaning_notes,
+                     count, export_into, load_map,
                      load_or_prepare, positive, preview_path, progress_enabled, report, resolve_device)
 
 __all__ = ["register", "cmd_prepare", "cmd_fit", "cmd_eval", "cmd_export", "cmd_parametrize"]

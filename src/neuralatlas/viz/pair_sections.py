@@ -39,6 +39,9 @@ def _cut_sentence(pair) -> str:
     if spreads[0] is None:
         return ""
     choice = (pair.meta or {}).get("cut_spread")
+    if spreads[1] is not None and spreads[1] != spreads[0]:
+        return (f" The source is cut through its keypoints with spread α = {spreads[0]:g}, the target with "
+                f"α = {spreads[1]:g}.")
     text = f" Both shapes are cut through the keypoints with spread α = {spreads[0]:g}"
     if choice and choice.get("scores"):
         text += (" (--cut-spread auto: the disks' log-mean distortion was "
