@@ -102,3 +102,20 @@ def test_bad_calls_are_refused(pair):
         choose_cut_spread([a], [kp])
     with pytest.raises(ValueError):
         choose_cut_spread([a, a], [kp, kp], candidates=())
+
+
+def test_the_benchmark_scores_of_a_free_map(pair, tmp_path):
+    """benchmarks/map_cut_scores.py: 4 everywhere for a rigid scaled copy; mean ≥ log-mean ≥ 4 otherwise."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from benchmarks.map_cut_scores import free_map_scores
+
+    a, b, kp = pair
+    m = trimesh.load(a, process=False)
+    c = write_obj(tmp_path / "c.obj", np.asarray(m.vertices) @ _rotation(7).T * 5.0, np.asarray(m.faces))
+    same = free_map_scores(*(na.prepare(p, cut_through=kp) for p in (a, str(c))))
+    assert all(v == pytest.approx(4.0, abs=1e-6) for v in same.values())
+    bent = free_map_scores(*(na.prepare(p, cut_through=kp) for p in (a, b)))
+    assert bent["mean"] >= bent["log_mean"] > 4.0 and bent["median"] >= 4.0   # AM ≥ GM
