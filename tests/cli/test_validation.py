@@ -297,3 +297,45 @@ def test_an_obj_with_odd_material_lines_still_validates(tmp_path):
     (tmp_path / "m2.obj").write_text("mtllib odd.mtl\n" + body)
     for m in ("m.obj", "m2.obj"):
         assert main(["prepare", str(tmp_path / m), "-o", str(tmp_path / "q.npz")], dry_run=True) == 0
+
+
+def test_files_written_into_an_output_folder_may_not_be_inputs(files, capsys):
+    """collection writes DIR/collection.npz and DIR/collection.png, --report writes DIR/report.html."""
+    f = files
+    out = f["tmp"] / "col"
+    out.mkdir()
+    for name in ("collection.npz", "collection.png"):
+        kp = out / name
+        kp.write_text("0\n5\n30\n")
+        check_rejected(capsys, ["collection", f["mesh"], f["mesh"], "--keypoints", f["kp"], kp, "-o", out],
+                       "overwrite the input", name)
+        assert kp.read_text() == "0\n5\n30\n"
+        kp.unlink()
+    rep = f["tmp"] / "rep"
+    rep.mkdir()
+    (rep / "report.html").write_text("0\n5\n30\n")
+    check_rejected(capsys, ["prepare", f["mesh"], "-o", f["tmp"] / "p.npz", "--cut-through", rep / "report.html",
+                            "--report", rep], "overwrite the input", "--report")
+    check_rejected(capsys, ["map", f["mesh"], f["mesh"], "-o", f["tmp"] / "m.npz", "--keypoints-src",
+                            rep / "report.html", "--keypoints-tgt", f["kp"], "--report", rep], "--report")
+
+
+def test_cut_keypoint_counts_are_checked_before_any_mesh_is_prepared(files, capsys, monkeypatch):
+    def no_work(*a, **k):
+        raise AssertionError("a mesh was prepared before the cut keypoints were checked")
+
+    for name in ("map_for", "prepared_for_cut_spread"):
+        monkeypatch.setattr(f"neuralatlas.cli.maps.{name}", no_work)
+        monkeypatch.setattr(f"neuralatlas.cli.collection.{name}", no_work)
+    f = files
+    four = f["tmp"] / "four.txt"
+    four.write_text("0\n5\n30\n40\n")
+    for argv in (["map", f["mesh"], f["mesh"], "-o", f["tmp"] / "m.npz", "--cut-through-src", f["kp"],
+                  "--cut-through-tgt", four],
+                 ["map", f["mesh"], f["mesh"], "-o", f["tmp"] / "m.npz", "--cut-through-src", f["kp"]],
+                 ["collection", f["mesh"], f["mesh"], "--keypoints", f["kp"], f["kp"], "--cut-through", f["kp"], four,
+                  "-o", f["tmp"] / "c"]):
+        rc = main([str(a) for a in argv])
+        lines = _err(capsys)
+        assert rc == 2 and len(lines) == 1 and "different numbers of keypoints" in lines[0], (argv, lines)
+    assert not (f["tmp"] / "m.npz").exists() and not (f["tmp"] / "c").exists()

@@ -202,7 +202,7 @@ def register(sub, common) -> None:
     sa.set_defaults(func=cmd_atlas, checks=[
         InputFile("shapes", "SHAPE"), InputFile("texture"), OutputFile(suffixes=(".npz",)),
         lambda a: setattr(a, "mesh_dir", None if a.no_mesh else str(_outputs_dir(Path(a.output)))),
-        OutputDir("mesh_dir", "-o/--output (its _meshes folder)"), ExportFile(), OutputDir("report", "--report"),
+        OutputDir("mesh_dir", "-o/--output (its _meshes folder)"), ExportFile(), OutputDir("report", "--report", files=("report.html",)),
         _atlas_rules])
 
     se = sub.add_parser("atlas-eval", parents=[common], help="the paper's metrics of a learned atlas (×1e-2)")

@@ -284,8 +284,10 @@ class ExportFile(OutputFile):
 class OutputDir:
     """``dest`` is a folder this command writes into: a folder or nothing there, creatable, no input."""
 
-    def __init__(self, dest: str = "report", label: Optional[str] = None, *, when: Optional[Callable] = None):
-        self.dest, self.label, self.when = dest, label, when
+    def __init__(self, dest: str = "report", label: Optional[str] = None, *, when: Optional[Callable] = None,
+                 files: Iterable[str] = ()):
+        # ``files``: the names the command writes into the folder (each may not be an input either)
+        self.dest, self.label, self.when, self.files = dest, label, when, tuple(files)
 
     def __call__(self, args, ctx: _Context) -> None:
         if self.when is not None and not self.when(args):
@@ -303,6 +305,10 @@ class OutputDir:
             r = _real(path)
             if r in ctx.inputs:
                 raise CheckError(f"{v}: the output folder is an input ({ctx.inputs[r]}) ({name})")
+            for f in self.files:
+                rf = _real(path / f)
+                if rf in ctx.inputs:
+                    raise CheckError(f"{path / f}: the output would overwrite the input {ctx.inputs[rf]} ({name})")
             for o, oname in ctx.outputs.items():
                 if o == r:
                     raise CheckError(f"{v}: written twice ({name} and {oname})")

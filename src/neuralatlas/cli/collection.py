@@ -72,6 +72,11 @@ def cmd_collection(args: argparse.Namespace) -> int:
         raise NeuralAtlasError("keypoint counts differ across shapes: " + ", ".join(
             f"{n} in {p}" for n, p in zip(counts, args.keypoints)))
     held = [read_keypoints(p) for p in args.heldout] if args.heldout else None
+    if args.cut_through:
+        cut_counts = [len(read_keypoints(p)) for p in args.cut_through]
+        if len(set(cut_counts)) != 1:
+            raise NeuralAtlasError("the shapes would be cut through different numbers of keypoints: " + ", ".join(
+                f"{n} in {p}" for n, p in zip(cut_counts, args.cut_through)))
     over = {"energy": args.energy, "budget_s": args.budget}
     if args.steps is not None:
         over["steps"] = args.steps
@@ -195,5 +200,5 @@ def register(sub, common: argparse.ArgumentParser) -> argparse.ArgumentParser:
     add_report_option(sc)
     sc.set_defaults(func=cmd_collection, checks=[
         InputFile("shapes", "MESH_OR_MAP"), InputFile("keypoints"), InputFile("cut_through"), InputFile("heldout"),
-        OutputDir("output", "-o/--output"), ExportFile(), OutputDir("report", "--report"), _collection_rules])
+        OutputDir("output", "-o/--output", files=("collection.npz", "collection.png")), ExportFile(), OutputDir("report", "--report", files=("report.html",)), _collection_rules])
     return sc

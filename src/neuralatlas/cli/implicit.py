@@ -203,7 +203,7 @@ def register(sub, common) -> None:
         OutputFile(suffixes=(".npz",), also=lambda a, p: [] if a.no_preview else [preview_path(p)]),
         OutputFile("export_obj", "--export-obj", suffixes=(".obj",),
                    also=lambda a, p: [p.with_suffix(".mtl"), p.with_suffix(".png")]),
-        OutputDir("report", "--report"), _device_rule])
+        OutputDir("report", "--report", files=("report.html",)), _device_rule])
 
     sr = sub.add_parser("render", parents=[common], help="sphere-trace an implicit surface (diffuse/normal mapping)")
     sr.add_argument("result", metavar="OUT", help="an implicit surface .npz")
@@ -237,4 +237,4 @@ def register(sub, common) -> None:
     sp.add_argument("--json", action="store_true")
     sp.set_defaults(func=cmd_prune, checks=[
         InputFile("result", "OUT"), InputFile("mesh"), OutputFile(suffixes=(".npz",)),
-        OutputDir("report", "--report"), _device_rule])
+        OutputDir("report", "--report", files=("report.html",)), _device_rule])

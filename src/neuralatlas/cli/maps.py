@@ -48,6 +48,13 @@ def cmd_map(args: argparse.Namespace) -> int:
         raise NeuralAtlasError(f"keypoint counts differ: {len(kps)} in {args.keypoints_src}, "
                                f"{len(kpt)} in {args.keypoints_tgt}")
     held = (read_keypoints(args.heldout_src), read_keypoints(args.heldout_tgt)) if args.heldout_src else None
+    if args.target is None and not any(str(p).endswith(".npz") for p in (args.src, args.tgt)):
+        # two meshes to cut: the cuts' keypoint counts are checked before either is prepared
+        files = [args.cut_through_src or args.keypoints_src, args.cut_through_tgt or args.keypoints_tgt]
+        counts = [len(read_keypoints(f)) if f else 0 for f in files]
+        if counts[0] != counts[1]:
+            raise NeuralAtlasError(f"the two meshes would be cut through different numbers of keypoints "
+                                   f"({counts[0]} and {counts[1]}): give the same rows for the source and the target")
     cfg = pair_preset(args.preset, energy=args.energy, budget_s=args.budget,
                       **({"steps": args.steps} if args.steps is not None else {}),
                       **({"jacobians": args.jacobians} if args.jacobians else {}))
@@ -269,7 +276,7 @@ def register(sub, common) -> None:
         *(InputFile(d) for d in ("keypoints_src", "keypoints_tgt", "cut_through_src", "cut_through_tgt",
                                  "heldout_src", "heldout_tgt")),
         OutputFile(suffixes=(".npz",), also=lambda a, p: [] if a.no_preview else [preview_path(p)]),
-        ExportFile(), OutputDir("report", "--report"), _map_rules])
+        ExportFile(), OutputDir("report", "--report", files=("report.html",)), _map_rules])
 
     st = sub.add_parser("transfer", parents=[common], help="send source points through a map",
                         description="Send points of the source through a map pair, a collection (--from I --to J) "

@@ -215,7 +215,7 @@ def register(sub, common) -> None:
     """Add ``prepare``, ``fit``, ``eval``, ``export`` and ``parametrize``."""
     from .report import add_report_option
 
-    report_dir = OutputDir("report", "--report")
+    report_dir = OutputDir("report", "--report", files=("report.html",))
     sp = sub.add_parser("prepare", parents=[common], help="mesh → cut, normalised, bijective disk parameterisation",
                         description="Clean a triangle mesh, cut it to a disk, scale it to area π and map it "
                                     "bijectively onto the unit disk (or a square, or a free boundary).")
