@@ -264,7 +264,9 @@ def register(sub, common) -> None:
     sm.add_argument("--budget", type=positive(), default=120.0, help="seconds for h (default 120)")
     sm.add_argument("--fit-budget", type=positive(), default=20.0,
                     help="seconds per surface fit when given meshes (default 20)")
-    sm.add_argument("--steps", type=count(1, MAX_STEPS), help="exact number of steps for h, 1..1e7, in each stage of the preset (the fast preset: the MLP stage, then as many in the vertex stage)")
+    sm.add_argument("--steps", type=count(1, MAX_STEPS),
+                    help="exact number of steps for h, 1..1e7, in each stage of the preset (the fast preset: the "
+                         "MLP stage, then as many in the vertex stage)")
     add_seed_option(sm)
     add_device_option(sm)
     sm.add_argument("--no-preview", action="store_true")
