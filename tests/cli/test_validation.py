@@ -78,6 +78,8 @@ BAD_OPTIONS = [
       "--cut-spread", "inf"], "--cut-spread"),
     (["collection", "{mesh}", "{mesh}", "--keypoints", "{kp}", "{kp}", "-o", "{tmp}/c", "--cut-spread", "-0.5"],
      "--cut-spread"),
+    (["collection", "{mesh}", "{mesh}", "--keypoints", "{kp}", "{kp}", "-o", ""], "empty name"),
+    (["map", "{mesh}", "{mesh}", "-o", "{tmp}/m.npz", "--report", " "], "empty name"),
 ]
 
 
@@ -339,3 +341,14 @@ def test_cut_keypoint_counts_are_checked_before_any_mesh_is_prepared(files, caps
         lines = _err(capsys)
         assert rc == 2 and len(lines) == 1 and "different numbers of keypoints" in lines[0], (argv, lines)
     assert not (f["tmp"] / "m.npz").exists() and not (f["tmp"] / "c").exists()
+
+
+def test_a_cut_spread_for_inputs_that_are_cut_already_is_said(files, capsys, monkeypatch):
+    def stop(*a, **k):   # no map is fitted: the warning comes before any work
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("neuralatlas.cli.maps.map_for", stop)
+    rc = main(["map", files["npz"], files["mesh"], "-o", str(files["tmp"] / "m.npz"), "--keypoints-src", files["kp"],
+               "--keypoints-tgt", files["kp"], "--cut-spread", "2"])
+    assert rc == 130 and "warning: --cut-spread only shapes the cut of a mesh" in capsys.readouterr().err
+    assert not (files["tmp"] / "m.npz").exists()

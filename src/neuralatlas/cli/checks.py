@@ -294,6 +294,8 @@ class OutputDir:
             return
         name = _label(self.dest, self.label)
         for v in _values(args, self.dest):
+            if not str(v).strip():
+                raise CheckError(f"{name}: an empty name is not a folder")
             path = Path(v)
             if path.exists() and not path.is_dir():
                 raise CheckError(f"{v}: is a file, expected a folder ({name})")

@@ -60,6 +60,9 @@ def cmd_map(args: argparse.Namespace) -> int:
                       **({"jacobians": args.jacobians} if args.jacobians else {}))
     notes: list[str] = []
     cut_src, cut_tgt = args.cut_through_src or args.keypoints_src, args.cut_through_tgt or args.keypoints_tgt
+    if args.cut_spread is not None and any(str(p).endswith(".npz") for p in (args.src, args.tgt)):
+        warn("--cut-spread only shapes the cut of a mesh: a prepared surface or fitted map is cut already"
+             + ("" if args.cut_spread != "auto" else "; auto compares two meshes, so the meshes keep α = 0"))
     surfaces, spread = [None, None], None
     if args.target is None:
         cut_src, cut_tgt = ordered_cuts([args.src, args.tgt], [cut_src, cut_tgt], args.cut_order, notes)
