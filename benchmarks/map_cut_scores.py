@@ -29,16 +29,16 @@ def free_map_scores(src, tgt) -> dict:
     """Log-mean, mean and median SD (area-weighted) of the free map src → tgt (two PreparedSurfaces)."""
     from neuralatlas.geometry.clean import triangle_areas
     from neuralatlas.metrics.inter_surface import face_symmetric_dirichlet
-    from neuralatlas.preparation import _uncut, disk_map_log_distortion
+    from neuralatlas.preparation import _uncut
 
     V, F, first = _uncut(src)
     X = tgt.points_of_uv(src.UV[first] * (1 - 1e-9))
-    d = np.clip(np.where(np.isfinite(face_symmetric_dirichlet(V, F, X)), face_symmetric_dirichlet(V, F, X), 1e6),
-                4.0, 1e6)
+    d = face_symmetric_dirichlet(V, F, X)
+    d = np.clip(np.where(np.isfinite(d), d, 1e6), 4.0, 1e6)   # as disk_map_log_distortion clips them
     a = triangle_areas(V, F)
     o = np.argsort(d)
     c = np.cumsum(a[o]) / a.sum()
-    return {"log_mean": disk_map_log_distortion(src, tgt), "mean": float((a * d).sum() / a.sum()),
+    return {"log_mean": float(np.exp((a * np.log(d)).sum() / a.sum())), "mean": float((a * d).sum() / a.sum()),
             "median": float(d[o][min(np.searchsorted(c, 0.5), len(d) - 1)])}
 
 

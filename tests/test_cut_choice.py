@@ -119,3 +119,5 @@ def test_the_benchmark_scores_of_a_free_map(pair, tmp_path):
     assert all(v == pytest.approx(4.0, abs=1e-6) for v in same.values())
     bent = free_map_scores(*(na.prepare(p, cut_through=kp) for p in (a, b)))
     assert bent["mean"] >= bent["log_mean"] > 4.0 and bent["median"] >= 4.0   # AM ≥ GM
+    src, tgt = (na.prepare(p, cut_through=kp) for p in (a, b))
+    assert free_map_scores(src, tgt)["log_mean"] == pytest.approx(disk_map_log_distortion(src, tgt), rel=1e-12)
