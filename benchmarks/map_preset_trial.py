@@ -22,7 +22,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 KEEP = ("vm_sd_mean", "vm_sd_median", "vm_sd_p99", "vm_flipped_area", "vm_collapsed_area", "vm_coverage",
-        "heldout_keypoint_error_rel", "keypoint_error_rel", "repair", "vertex_stage")
+        "heldout_keypoint_error_rel", "keypoint_error_rel", "repair", "vertex_start")
 
 
 def main(argv=None) -> int:

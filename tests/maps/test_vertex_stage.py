@@ -203,3 +203,52 @@ def test_repair_options_are_checked():
         pair_preset("fast", refine_repair_fraction=1.0)
     with pytest.raises(Exception, match="refine_repair_rounds"):
         pair_preset("fast", refine_repair_rounds=-1)
+
+
+def test_the_vertex_stage_starts_from_the_start_with_the_lower_objective(limbs):
+    """A start that folds everything (h = identity, R a reflection) loses to the proxy, and keeps its
+    place when the proxy is the alternative that folds: the choice is the argmin of the objectives."""
+    from neuralatlas.maps.refine import refine_vertex_map
+    from neuralatlas.maps.surface_to_surface import proxy_map
+
+    (src, tgt), _ = limbs
+    net = PlanarMapConfig(beta=30.0)
+    proxy = CompositeMap(ResidualPlanarMap(net), np.eye(2))
+    mirror = CompositeMap(ResidualPlanarMap(net), np.diag([1.0, -1.0]))
+    none = np.zeros((0, 2))
+    cfg = pair_preset("fast", refine_repair_rounds=0)
+    H, info = refine_vertex_map(mirror, src, tgt, none, none, cfg, budget_s=0.0, steps=0,
+                                alternatives=[("proxy", proxy)])
+    c = info["start"]["candidates"]
+    assert info["start"]["map"] == "proxy"
+    assert c["mlp"]["folded"] > 0.9 and c["proxy"]["folded"] < 0.05
+    assert c["proxy"]["objective"] < c["mlp"]["objective"]
+    uv = torch.as_tensor(src.surface.UV[::7], dtype=torch.float32)
+    with torch.no_grad():
+        assert torch.allclose(H(uv), proxy(uv), atol=1e-6)     # no steps: H is the start it took
+    _, info = refine_vertex_map(proxy, src, tgt, none, none, cfg, budget_s=0.0, steps=0,
+                                alternatives=[("mirror", mirror)])
+    assert info["start"]["map"] == "mlp"
+    _, info = refine_vertex_map(mirror, src, tgt, none, none, cfg, budget_s=0.0, steps=0)
+    assert info["start"]["map"] == "mlp" and list(info["start"]["candidates"]) == ["mlp"]
+    # proxy_map keeps R and drops h, and leaves its argument as it was
+    bent = CompositeMap(ResidualPlanarMap(net), np.array([[0.0, -1.0], [1.0, 0.0]]))
+    with torch.no_grad():
+        bent.h.mlp.linears[-1].weight.normal_(0, 0.1)
+        before = bent(uv).clone()
+        assert torch.allclose(proxy_map(bent)(uv), uv @ torch.tensor([[0.0, 1.0], [-1.0, 0.0]]), atol=1e-6)
+        assert torch.equal(bent(uv), before)
+
+
+def test_map_records_the_vertex_stage_start_and_refine_start_is_checked(limbs):
+    (src, tgt), kp = limbs
+    cfg = dict(steps=10, refine_steps=5, batch_size=512, refine_repair_rounds=0)
+    auto = map_surfaces(src, tgt, kp, kp, pair_preset("fast", **cfg), seed=0).meta["metrics"]["vertex_start"]
+    assert set(auto["candidates"]) == {"mlp", "proxy"}
+    assert auto["map"] == min(auto["candidates"], key=lambda k: auto["candidates"][k]["objective"])
+    mlp = map_surfaces(src, tgt, kp, kp, pair_preset("fast", refine_start="mlp", **cfg), seed=0).meta["metrics"]
+    assert mlp["vertex_start"]["map"] == "mlp" and list(mlp["vertex_start"]["candidates"]) == ["mlp"]
+    with pytest.raises(na.errors.NeuralAtlasError, match="refine_start"):
+        pair_preset("fast", refine_start="best")
+    prox = map_surfaces(src, tgt, kp, kp, pair_preset("fast", refine_start="proxy", **cfg), seed=0).meta["metrics"]
+    assert list(prox["vertex_start"]["candidates"]) == ["proxy"]

@@ -255,6 +255,8 @@ def map_surfaces(src: NeuralSurfaceMap, tgt, kp_src: Optional[Keypoints], kp_tgt
     metrics["lr_reductions"] = info.get("lr_reductions", 0)
     if "repair" in info:
         metrics["repair"] = info["repair"]
+    if "vertex_start" in info:
+        metrics["vertex_start"] = info["vertex_start"]
     meta = {"config": asdict(cfg), "seed": seed, "metrics": metrics, "warnings": warnings, "history": info["history"],
             "events": info.get("events", []),
             "rotation": info["rotation"], "keypoints": {"constraints": int(P.shape[0]), "landmarks": int(Ls.shape[0])}}

@@ -35,7 +35,7 @@ suits the belly flips the leg's triangles.
 from __future__ import annotations
 
 import time
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 import torch
@@ -309,21 +309,23 @@ class VertexRefinedMap(nn.Module):
 
 
 def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budget_s: float,
-                      steps: Optional[int] = None, callback=None, elapsed_s: float = 0.0) -> tuple[VertexRefinedMap, dict]:
+                      steps: Optional[int] = None, callback=None, elapsed_s: float = 0.0,
+                      alternatives: Sequence[tuple[str, nn.Module]] = (), name: str = "mlp") -> tuple[VertexRefinedMap, dict]:
     """Optimise the per-vertex displacement of :class:`VertexRefinedMap` over ``base`` (kept fixed).
 
     ``src``, ``tgt``: the two fitted maps with prepared surfaces; ``P``, ``Q``: (K, 2) keypoint
     pre-images; ``cfg``: a :class:`~neuralatlas.maps.surface_to_surface.PairConfig` (weights,
-    ``refine_lr``, ``refine_fold_weight``). Returns (H, info) with ``history`` and ``events``.
+    ``refine_lr``, ``refine_fold_weight``). ``alternatives``: other (name, map) starts; the stage
+    starts from whichever of ``(name, base)`` and them has the least objective at zero displacement
+    (each with its own fold thresholds τ_t). Returns (H, info) with ``history``, ``events`` and
+    ``start`` (the start taken and every candidate's starting objective).
     """
     ss, ts = src.surface, tgt.surface
-    H = VertexRefinedMap(base, ss)
-    for q in base.parameters():
-        q.requires_grad_(False)
+    for m in (base, *(b for _, b in alternatives)):
+        for q in m.parameters():
+            q.requires_grad_(False)
     F = torch.as_tensor(ss.F, dtype=torch.long)
     UV = ss.UV
-    with torch.no_grad():
-        Q0 = base(torch.as_tensor(UV, dtype=torch.float32)).double()
     # the energy is that of the delivered vertex map on the *uncut* mesh: a seam vertex is sent
     # through its first copy (as ``transfer`` sends an input vertex id); the other copies follow it
     # through the seam term
@@ -336,19 +338,6 @@ def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budg
     Vu[ss.J] = ss.V
     Vs = torch.as_tensor(Vu)
     Fu = torch.as_tensor(ss.J[ss.F], dtype=torch.long)
-    # per-vertex scale: the smallest altitude of the image triangles (in Ω_T) around the vertex
-    Qn = Q0.numpy()
-    t = Qn[ss.F]
-    e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
-    area2 = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    longest = np.max(np.linalg.norm(t[:, [1, 2, 0]] - t, axis=2), axis=1)
-    alt = area2 / np.maximum(longest, 1e-300)
-    alt = np.maximum(alt, 1e-3 * np.median(alt))
-    sv = np.full(len(UV), np.inf)
-    for k in range(3):
-        np.minimum.at(sv, ss.F[:, k], alt)
-    scale = torch.as_tensor(np.where(np.isfinite(sv), sv, np.median(alt)))[:, None]
-    z = torch.zeros(len(UV), 2, dtype=torch.float64, requires_grad=True)
     A = torch.as_tensor(0.5 * np.linalg.norm(np.cross(ss.V[ss.F[:, 1]] - ss.V[ss.F[:, 0]],
                                                        ss.V[ss.F[:, 2]] - ss.V[ss.F[:, 0]]), axis=1))
     w = A / A.sum()
@@ -360,8 +349,6 @@ def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budg
     twins = torch.as_tensor(np.c_[order[same], order[same + 1]], dtype=torch.long)
     if len(P):
         fP, bP = ss.locate_uv(np.asarray(P, dtype=np.float64), snap=True)
-        with torch.no_grad():
-            QP0 = base(torch.as_tensor(P, dtype=torch.float32)).double()
         bP = torch.as_tensor(bP)
         FP = F[torch.as_tensor(fP)]
     Qt = torch.as_tensor(Q, dtype=torch.float64)
@@ -382,11 +369,61 @@ def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budg
         X = Vt0[ft] + (Jt_all[ft] @ (Qc - Ut0[ft]).unsqueeze(-1)).squeeze(-1)
         return X, (bt[:, :, None] * Nt[FtT[ft]]).sum(1), r
 
-    with torch.no_grad():
-        X0, N0, _ = image(Q0)
-        _, r0, _ = vertex_map_face_energy(Vs, Fu, X0[first], normals=N0[first][Fu].sum(1))
-    # the fold barrier's threshold: 5 % of the face's starting area ratio (of its size where it starts flipped)
-    tau = 0.05 * r0.abs().clamp_min(1e-3 * float(r0.abs().median()) + 1e-300)
+    def start(m):
+        """What the stage needs of a start map m: its images Q0 of the uv vertices, the per-vertex
+        scale, the keypoints' images and the fold thresholds τ."""
+        with torch.no_grad():
+            Q0 = m(torch.as_tensor(UV, dtype=torch.float32)).double()
+            QP0 = m(torch.as_tensor(P, dtype=torch.float32)).double() if len(P) else None
+        # per-vertex scale: the smallest altitude of the image triangles (in Ω_T) around the vertex
+        t = Q0.numpy()[ss.F]
+        e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+        area2 = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+        longest = np.max(np.linalg.norm(t[:, [1, 2, 0]] - t, axis=2), axis=1)
+        alt = area2 / np.maximum(longest, 1e-300)
+        alt = np.maximum(alt, 1e-3 * np.median(alt))
+        sv = np.full(len(UV), np.inf)
+        for k in range(3):
+            np.minimum.at(sv, ss.F[:, k], alt)
+        scale = torch.as_tensor(np.where(np.isfinite(sv), sv, np.median(alt)))[:, None]
+        with torch.no_grad():
+            X0, N0, _ = image(Q0)
+            _, r0, _ = vertex_map_face_energy(Vs, Fu, X0[first], normals=N0[first][Fu].sum(1))
+        # the fold barrier's threshold: 5 % of the face's starting area ratio (of its size where it starts flipped)
+        tau = 0.05 * r0.abs().clamp_min(1e-3 * float(r0.abs().median()) + 1e-300)
+        return {"Q0": Q0, "QP0": QP0, "scale": scale, "tau": tau}
+
+    def objective(st, dQ):
+        """The stage's loss at displacement dQ (#V, 2) from start st, its distortion term and the area ratios."""
+        Qv = st["Q0"] + dQ
+        X, N, r = image(Qv)
+        D, ratio, _ = vertex_map_face_energy(Vs, Fu, X[first], normals=N[first][Fu].sum(1), eps=1e-10)
+        tau = st["tau"]
+        fold = (torch.relu(tau - ratio) / tau) ** 2
+        Dm = (w * D.clamp(max=1e6)).sum()
+        loss = Dm + cfg.refine_fold_weight * (w * fold).sum()
+        B = ((r[bnd] - 1.0) ** 2).mean() + (torch.relu(r - 1.0) ** 2).mean()
+        loss = loss + cfg.boundary_weight * B
+        if len(P):
+            HP = st["QP0"] + (bP[:, :, None] * dQ[FP]).sum(1)
+            loss = loss + cfg.keypoint_weight * ((HP - Qt) ** 2).sum()
+        if len(twins) and cfg.seam_weight > 0:
+            loss = loss + cfg.seam_weight * ((X[twins[:, 0]] - X[twins[:, 1]]) ** 2).sum(1).mean()
+        return loss, Dm, ratio
+
+    candidates = [(name, base), *alternatives]
+    starts, scores = [], {}
+    for name, m in candidates:
+        st = start(m)
+        with torch.no_grad():
+            loss0, _, ratio0 = objective(st, torch.zeros(len(UV), 2, dtype=torch.float64))
+        scores[name] = {"objective": float(loss0), "folded": float((w * (ratio0 < 0)).sum())}
+        starts.append(st)
+    pick = min(range(len(candidates)), key=lambda i: scores[candidates[i][0]]["objective"])
+    base, st = candidates[pick][1], starts[pick]
+    Q0, scale = st["Q0"], st["scale"]
+    H = VertexRefinedMap(base, ss)
+    z = torch.zeros(len(UV), 2, dtype=torch.float64, requires_grad=True)
     opt = torch.optim.Adam([z], lr=cfg.refine_lr)
     # the last ``refine_repair_fraction`` of the stage's time goes to the local repair of the worst vertices
     repair_s = None if steps is not None else cfg.refine_repair_fraction * budget_s
@@ -397,22 +434,7 @@ def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budg
     while not budget.done(step):
         for g in opt.param_groups:
             g["lr"] = cfg.refine_lr * budget.scale(step) * guard.lr_scale
-        dQ = z * scale
-        Qv = Q0 + dQ
-        X, N, r = image(Qv)
-        D, ratio, _ = vertex_map_face_energy(Vs, Fu, X[first], normals=N[first][Fu].sum(1), eps=1e-10)
-        fold = (torch.relu(tau - ratio) / tau) ** 2
-        Dm = (w * D.clamp(max=1e6)).sum()
-        loss = Dm + cfg.refine_fold_weight * (w * fold).sum()
-        B = ((r[bnd] - 1.0) ** 2).mean() + (torch.relu(r - 1.0) ** 2).mean()
-        loss = loss + cfg.boundary_weight * B
-        if len(P):
-            HP = QP0 + (bP[:, :, None] * dQ[FP]).sum(1)
-            C = ((HP - Qt) ** 2).sum()
-            loss = loss + cfg.keypoint_weight * C
-        if len(twins) and cfg.seam_weight > 0:
-            Sg = ((X[twins[:, 0]] - X[twins[:, 1]]) ** 2).sum(1).mean()
-            loss = loss + cfg.seam_weight * Sg
+        loss, Dm, ratio = objective(st, z * scale)
         if not guard.accept(loss, step):
             if guard.stopped:
                 break
@@ -440,5 +462,6 @@ def refine_vertex_map(base, src, tgt, P: np.ndarray, Q: np.ndarray, cfg, *, budg
                                         seconds=repair_s, rounds=cfg.refine_repair_rounds)
     with torch.no_grad():
         H.dQ.copy_((z * scale).float())
-    return H, {"repair": repair, "iterations": step, "seconds": round(time.perf_counter() - t0, 3), "history": history,
-               "events": guard.events, "lr_reductions": guard.reductions}
+    return H, {"start": {"map": candidates[pick][0], "candidates": scores}, "repair": repair, "iterations": step,
+               "seconds": round(time.perf_counter() - t0, 3), "history": history, "events": guard.events,
+               "lr_reductions": guard.reductions}

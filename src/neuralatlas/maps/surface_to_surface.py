@@ -28,6 +28,7 @@ map (H = R, no optimisation).
 """
 from __future__ import annotations
 
+import copy
 import logging
 import math
 import time
@@ -46,7 +47,7 @@ from .schedule import StepBudget, StepGuard
 from .parametrize import regular_points
 
 __all__ = ["PairConfig", "PAIR_PRESETS", "pair_preset", "fit_rotation", "optimize_pair", "evaluate_pair",
-           "CompositeMap", "source_vertex_images", "vertex_map_figures"]
+           "CompositeMap", "proxy_map", "source_vertex_images", "vertex_map_figures"]
 
 logger = logging.getLogger(__name__)
 
@@ -105,6 +106,13 @@ class PairConfig:
     # stage's time and its most sweeps (the only limit when the steps are fixed)
     refine_repair_fraction: float = 0.15
     refine_repair_rounds: int = 20
+    # where the vertex stage starts (ours): "mlp" (the MLP stage's map), "proxy", or "auto": the one of the MLP
+    # stage's map and the proxy (h = identity, the keypoints' rotation R) with the lower objective of
+    # the stage at zero displacement. The MLP stage can end folding more than the proxy does, and the
+    # vertex stage does not always clear what it starts from: ant_1 → ant_2 (α = 4), fast at 300 s,
+    # the MLP map folds 1.8 % of the area (proxy 0.43 %) and three runs from it ended at means 4.99,
+    # 7.09 and 15.7 (benchmarks/results/map_trials.jsonl).
+    refine_start: str = "auto"
 
     def __post_init__(self):
         if self.energy not in ("iso", "conf"):
@@ -115,6 +123,8 @@ class PairConfig:
             raise NeuralAtlasError(f"refine_repair_fraction must lie in [0, 1), got {self.refine_repair_fraction}")
         if self.refine_repair_rounds < 0:
             raise NeuralAtlasError(f"refine_repair_rounds must be >= 0, got {self.refine_repair_rounds}")
+        if self.refine_start not in ("mlp", "proxy", "auto"):
+            raise NeuralAtlasError(f"unknown refine_start {self.refine_start!r}; choose mlp, proxy or auto")
         if self.jacobians not in ("fitted", "mesh"):
             raise NeuralAtlasError(f"unknown jacobians {self.jacobians!r}; choose fitted or mesh")
 
@@ -156,6 +166,15 @@ class CompositeMap(torch.nn.Module):
         R = self.R.to(p.dtype)
         y, J = self.h.forward_with_jacobian(p @ R.T)
         return y, J @ R
+
+
+def proxy_map(H: CompositeMap) -> CompositeMap:
+    """The proxy of a composite map: its rotation R alone (h the identity), a copy; ``H`` is untouched."""
+    P = copy.deepcopy(H)
+    with torch.no_grad():
+        P.h.mlp.linears[-1].weight.zero_()
+        P.h.mlp.linears[-1].bias.zero_()
+    return P
 
 
 def _sample_source(src, n: int, rng: np.random.Generator):
@@ -296,17 +315,19 @@ def optimize_pair(src, tgt, P: np.ndarray, Q: np.ndarray, config: Optional[PairC
         from .refine import refine_vertex_map
 
         steps_b = cfg.refine_steps if cfg.refine_steps is not None else cfg.steps
-        H, rinfo = refine_vertex_map(H, src, tgt, P, Q, cfg, budget_s=max(cfg.budget_s - (time.perf_counter() - t0), 0.0),
-                                     steps=steps_b, elapsed_s=time.perf_counter() - t0,
+        alternatives = [("proxy", proxy_map(H))] if cfg.refine_start == "auto" else []
+        first = ("proxy", proxy_map(H)) if cfg.refine_start == "proxy" else ("mlp", H)
+        H, rinfo = refine_vertex_map(first[1], src, tgt, P, Q, cfg, budget_s=max(cfg.budget_s - (time.perf_counter() - t0), 0.0),
+                                     steps=steps_b, elapsed_s=time.perf_counter() - t0, alternatives=alternatives, name=first[0],
                                      callback=None if callback is None else (lambda k, m, **kw: callback(iterations + k, m, **kw)))
         history += [{**h, "step": iterations + h["step"]} for h in rinfo["history"]]
         events += [{**e, "stage": "vertices"} for e in rinfo["events"]]
         reductions += rinfo["lr_reductions"]
-        repair = rinfo["repair"]
+        repair, vstart = rinfo["repair"], rinfo["start"]
         iterations += rinfo["iterations"]
     return H, {"iterations": iterations, "seconds": round(time.perf_counter() - t0, 3), "history": history,
                "rotation": R.tolist(), "config": asdict(cfg), "events": events, "lr_reductions": reductions,
-               **({"repair": repair} if refine else {})}
+               **({"repair": repair, "vertex_start": vstart} if refine else {})}
 
 
 def _distortion_figures(M: torch.Tensor, valid: torch.Tensor) -> dict:
