@@ -80,6 +80,12 @@ def test_map_command_reports_the_order(two_spheres, tmp_path):
     assert sorted(scores) == [0.0, 1.0, 4.0]
     assert doc["cut_spread"]["spread"] == min(scores, key=scores.get)
     assert any(n.startswith("cut spread ") for n in doc["cleaning"])
+    # where the vertex stage started: the start of least objective, in --json and in the text
+    vs = doc["vertex_start"]
+    assert vs["map"] == min(vs["candidates"], key=lambda k: vs["candidates"][k]["objective"])
+    from neuralatlas.cli.maps import _map_text
+
+    assert f"stage started from the {vs['map']} map" in _map_text(doc)
     from neuralatlas.maps.pair import SurfacePair
 
     pair = SurfacePair.load(tmp_path / "p.npz")

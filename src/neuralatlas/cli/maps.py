@@ -120,6 +120,10 @@ def _map_text(d: dict) -> str:
         lines += ["  vertex map (source triangles onto their vertices' images, unit area):",
                   f"  {'':8s} {'SD med':>10s} {'SD mean':>10s} {'SD p99':>10s} {'flipped':>9s} {'collapsed':>10s} "
                   f"{'coverage':>8s}", vrow("ours", d), vrow("proxy", d["proxy"])]
+    vs = d.get("vertex_start")
+    if vs and len(vs.get("candidates", {})) > 1:
+        scores = ", ".join(f"{k} {v['objective']:.4g}" for k, v in vs["candidates"].items())
+        lines.append(f"  vertices  stage started from the {vs['map']} map (objective at the start: {scores})")
     if d.get("lr_reductions"):
         lines.append(f"  guard     {d['lr_reductions']} step(s) undone, step size halved each time")
     return "\n".join(lines + [f"  cleaning  {c}" for c in d.get("cleaning", [])])
