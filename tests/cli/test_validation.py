@@ -57,6 +57,8 @@ BAD_OPTIONS = [
     (["fit", "{mesh}", "-o", "{tmp}/f.npz", "--seed", "-1"], "--seed"),
     (["fit", "{mesh}", "-o", "{tmp}/f.npz", "--seed", str(2 ** 32)], "--seed"),
     (["fit", "{mesh}", "-o", "{tmp}/f.npz", "--device", "bogus"], "--device"),
+    (["prepare", "{mesh}", "-o", "{tmp}/.npz"], "no name before .npz"),
+    (["map", "{mesh}", "{mesh}", "-o", "{tmp}/.NPZ"], "no name before .NPZ"),
     (["fit", "{mesh}", "-o", "{tmp}/f.npz", "--steps", "-3"], "--steps"),
     (["fit", "{mesh}", "-o", "{tmp}/f.npz", "--steps", "1e20"], "--steps"),
     (["implicit", "{mesh}", "-o", "{tmp}/i.npz", "--samples", "0"], "--samples"),
@@ -352,3 +354,9 @@ def test_a_cut_spread_for_inputs_that_are_cut_already_is_said(files, capsys, mon
                "--keypoints-tgt", files["kp"], "--cut-spread", "2"])
     assert rc == 130 and "warning: --cut-spread only shapes the cut of a mesh" in capsys.readouterr().err
     assert not (files["tmp"] / "m.npz").exists()
+
+
+def test_a_whole_number_out_of_range_names_its_exact_bounds(files, capsys):
+    assert main(["fit", files["mesh"], "-o", str(files["tmp"] / "f.npz"), "--seed", str(2 ** 32)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "give 0 ≤ N ≤ 4294967295" in err[0]     # not 4.29497e+09

@@ -76,7 +76,7 @@ def count(lo: int = 1, hi: int = MAX_SAMPLES, *, zero_means: Optional[str] = Non
                 raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
             v = int(f)
         if not lo <= v <= hi:
-            raise argparse.ArgumentTypeError(f"{text} is out of range: give {lo} ≤ N ≤ {hi:g}"
+            raise argparse.ArgumentTypeError(f"{text} is out of range: give {lo} ≤ N ≤ {hi}"
                                              + (f" ({zero_means})" if zero_means else ""))
         return v
 
@@ -257,6 +257,8 @@ class OutputFile:
                 raise CheckError(f"{path}: is a folder, expected a file name ({name})")
             if self.suffixes and not any(v.lower().endswith(s) for s in self.suffixes):
                 raise CheckError(f"{v}: {name} must end in {' or '.join(self.suffixes)}")
+            if self.suffixes and path.name.lower() in self.suffixes:
+                raise CheckError(f"{v}: {name} has no name before {path.name} (a hidden file would be written)")
             self._one(path, name, ctx)
             for extra in (self.also(args, path) if self.also else []) or []:
                 self._one(Path(extra), f"{name}, beside it", ctx)
