@@ -208,11 +208,15 @@ class Benchmark:
         self.git = git_record(self.code_paths)
         self.fresh = fresh
         self._cells: dict[str, dict] = {}
+        self._read_store()
+
+    def _read_store(self) -> None:
+        """(Re)load the store: every cell's last record wins, so cells other drivers appended count too."""
         if self.store.exists():
             for line in self.store.read_text().splitlines():
                 if line.strip():
                     rec = json.loads(line)
-                    self._cells[_key(rec["params"])] = rec          # the last record of a cell wins
+                    self._cells[_key(rec["params"])] = rec
 
     def current(self, params: dict) -> Optional[dict]:
         """The stored record of ``params`` if it was measured at this code commit from a clean tree."""
@@ -257,7 +261,12 @@ class Benchmark:
                 "machine": cells[-1]["machine"] if cells else machine_record(), "cells": cells}
 
     def render(self, table: Callable[[list[dict]], str]) -> str:
-        """Write NAME.json (the document) and NAME.md (caption, ``table(cells)``, provenance) from the cells."""
+        """Write NAME.json (the document) and NAME.md (caption, ``table(cells)``, provenance) from the cells.
+
+        The store is read again first: two drivers of one benchmark (``--cells`` halves run side by side)
+        each render every cell either has finished, not only their own.
+        """
+        self._read_store()
         doc = self.document()
         cells = doc["cells"]
         lines = [f"# {self.name}", "", self.caption, "", table(cells), "", "Provenance (per cell: commit, load "

@@ -166,6 +166,21 @@ def test_cell_store_resumes_and_renders(tmp_path, monkeypatch):
         assert any("changed since" in r for r in _stale_reasons(doc))
 
 
+def test_two_drivers_of_one_store_render_each_others_cells(tmp_path):
+    def make():
+        b = Benchmark("pair", code_paths=["benchmarks/common.py"], caption="Caption: same budget.", results=tmp_path)
+        b.git = {**b.git, "dirty": False}
+        return b
+
+    a, b = make(), make()                       # both started before either cell finished
+    a.cell({"k": 1}, lambda: {"value": 1})
+    b.cell({"k": 2}, lambda: {"value": 2})
+    a.cell({"k": 1}, lambda: {"value": 10})     # current in a's view: skipped
+    md = a.render(lambda cells: "\n".join(f"| {c['row']['value']} |" for c in cells))
+    assert "| 1 |" in md and "| 2 |" in md and "| 10 |" not in md
+    assert [c["params"]["k"] for c in json.loads((tmp_path / "pair.json").read_text())["cells"]] == [1, 2]
+
+
 def test_machine_record_fields():
     m = machine_record()
     assert m["cores"] >= 1 and m["torch"] and m["torch_threads"] >= 1 and m["cpu_model"]
