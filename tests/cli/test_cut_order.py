@@ -95,6 +95,9 @@ def test_map_command_reports_the_order(two_spheres, tmp_path):
 
     said = _cut_sentence(pair)
     assert f"spread α = {doc['cut_spread']['spread']:g}" in said and "--cut-spread auto" in said
+    from neuralatlas.viz.pair_sections import _vertex_start_sentence
+
+    assert f"started from the {vs['map']} map" in _vertex_start_sentence(pair)
     # a number fixes it: nothing to choose, the cut made with it
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):

@@ -49,6 +49,17 @@ def _cut_sentence(pair) -> str:
     return text + "."
 
 
+def _vertex_start_sentence(pair) -> str:
+    """Where the vertex stage started when it had a choice (``refine_start`` auto), or ''."""
+    vs = ((pair.meta or {}).get("metrics") or {}).get("vertex_start") or {}
+    cands = vs.get("candidates") or {}
+    if len(cands) < 2:
+        return ""
+    scores = ", ".join(f"{k} {v['objective']:.3g}" for k, v in cands.items())
+    return (f" The vertex stage started from the {vs['map']} map, the one with the lower objective of the stage "
+            f"at the start ({scores}).")
+
+
 def add_surface_map_pair_sections(rep: Report, pair, *, name: Optional[str] = None, mesh: bool = True,
                                   baked=None) -> Report:
     """A keypoint-constrained map f: S → T (:class:`~neuralatlas.maps.pair.SurfacePair`).
@@ -76,7 +87,7 @@ def add_surface_map_pair_sections(rep: Report, pair, *, name: Optional[str] = No
                     f"({cfg.get('name', '?')} preset, {m.get('iterations', '?')} iterations in {m.get('seconds', '?')} s) "
                     f"under {kp.get('constraints', 0)} constraints: {kp.get('landmarks', 0)} boundary landmarks (the copies of "
                     f"the keypoints the cut passes through) and {kp.get('constraints', 0) - kp.get('landmarks', 0)} "
-                    "interior keypoints." + _cut_sentence(pair))
+                    "interior keypoints." + _cut_sentence(pair) + _vertex_start_sentence(pair))
 
     def row(r):
         out = {"D_iso median": r.get("d_iso_median"), "D_iso mean": r.get("d_iso_mean"),
