@@ -14,9 +14,13 @@ Every finished cell is appended to ``benchmarks/results/atlas_cells.jsonl`` with
 commit, a SHA-256 of the atlas package's sources (``code_hash``), the machine (CPU model,
 cores, torch version and threads), the load average before and after, the training and
 wall seconds and all metrics. A cell already in the file with the current code hash (of
-the modules that determine its numbers, :data:`MEASURED`; for a record made at a clean
+the modules that determine the trained atlas, :data:`MEASURED`; for a record made at a clean
 commit, recomputed from that commit's sources) is skipped; when those sources changed, it
-is run again (the old record stays, marked stale in the table). ``--render`` (and every run) writes ``atlas_cells.md`` from whatever
+is run again (the old record stays, marked stale in the table). ``evaluate.py`` is hashed on
+its own (``eval_hash``): a change there re-runs nothing, because a metric's definition never
+changes under its name (a new definition is a new key). A metric added later is blank for
+the cells measured before it, and its column shows its own count. Each cell's atlas is kept
+in ``benchmarks/cache/atlas_cells/`` (git-ignored) for later inspection. ``--render`` (and every run) writes ``atlas_cells.md`` from whatever
 cells exist: mean ± std over the seeds present, with their count, per table of one kind and
 budget, the sampling floor as its own row, Eq. 6 / Eq. 13 and the released-code variants
 side by side, and the paper's SHREC figures only beside collection rows.
@@ -59,7 +63,10 @@ PAPER = {
 }
 PAPER_KEYS = ("chamfer", "emd", "normal_chamfer", "normal_emd", "correspondence_l2")
 METRICS = ("chamfer_squared", "emd_squared", "chamfer", "emd", "normal_chamfer", "normal_emd",
-           "correspondence_l2", "correspondence_l2_surface", "lr_swap_fraction")
+           "correspondence_l2", "correspondence_l2_surface", "lr_swap_fraction",
+           "correspondence_l2_squared", "correspondence_l2_surface_squared")
+#: where each cell's trained atlas is kept (git-ignored; not needed to render the table)
+ATLASES = ROOT / "benchmarks" / "cache" / "atlas_cells"
 COLLECTIONS = ("teddy", "ant")
 
 
@@ -96,9 +103,11 @@ def plan(*, budget_collection: float, budget_single: float, seeds: Iterable[int]
     return cells
 
 
-#: the modules whose code determines a cell's numbers (report.py and mesh.py draw pictures only)
-MEASURED = ("__init__.py", "domain.py", "evaluate.py", "inputs.py", "losses.py", "model.py", "result.py",
+#: the modules whose code determines the trained atlas (report.py and mesh.py draw pictures only;
+#: evaluate.py is hashed on its own, :data:`EVALUATION`)
+MEASURED = ("__init__.py", "domain.py", "inputs.py", "losses.py", "model.py", "result.py",
             "train.py", "distributed.py")
+EVALUATION = ("evaluate.py",)
 _HASH_AT: dict = {}
 
 
@@ -108,18 +117,27 @@ def code_hash(package: Path = PACKAGE, *, commit: Optional[str] = None) -> str:
     With ``commit``, the sources as committed there (``git show``), so a record made at a clean
     commit can be checked against the current code whatever hash definition it was written with.
     """
+    return _sources_hash(MEASURED, package, commit)
+
+
+def eval_hash(package: Path = PACKAGE, *, commit: Optional[str] = None) -> str:
+    """The same hash over the evaluation code (:data:`EVALUATION`); recorded, never a reason to re-run."""
+    return _sources_hash(EVALUATION, package, commit)
+
+
+def _sources_hash(modules: tuple, package: Path, commit: Optional[str]) -> str:
     if commit is not None:
-        if commit not in _HASH_AT:
+        if (commit, modules) not in _HASH_AT:
             h = hashlib.sha256()
             rel = package.relative_to(ROOT)
-            for name in MEASURED:
+            for name in modules:
                 p = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:{rel / name}"], capture_output=True)
                 if p.returncode == 0:
                     h.update(name.encode() + b"\0" + p.stdout + b"\0")
-            _HASH_AT[commit] = h.hexdigest()[:16]
-        return _HASH_AT[commit]
+            _HASH_AT[(commit, modules)] = h.hexdigest()[:16]
+        return _HASH_AT[(commit, modules)]
     h = hashlib.sha256()
-    for name in MEASURED:
+    for name in modules:
         f = package / name
         if f.is_file():
             h.update(name.encode() + b"\0" + f.read_bytes() + b"\0")
@@ -159,7 +177,7 @@ def git_commit() -> Optional[str]:
     try:
         out = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True)
         dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--", *(
-                                   f"src/neuralatlas/atlas/{m}" for m in MEASURED)],
+                                   f"src/neuralatlas/atlas/{m}" for m in MEASURED + EVALUATION)],
                                capture_output=True, text=True).stdout.strip()
         return out.stdout.strip() + ("+dirty" if dirty else "") if out.returncode == 0 else None
     except OSError:
@@ -200,6 +218,9 @@ def run_one(spec: dict) -> dict:
     t0 = time.perf_counter()
     atlas = fit_atlas(shapes, cfg, seed=spec["seed"])
     train_s = time.perf_counter() - t0
+    if spec.get("save"):
+        Path(spec["save"]).parent.mkdir(parents=True, exist_ok=True)
+        atlas.save(spec["save"])
     t1 = time.perf_counter()
     ev = evaluate_atlas(atlas, keypoints=spec.get("keypoints"), seed=spec["seed"])
     out = {k: ev.get(k) for k in METRICS}
@@ -220,6 +241,11 @@ def _child(spec: dict) -> dict:
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+def atlas_path(cell: dict) -> Path:
+    """Where a cell's trained atlas is kept (one file per key; a re-run replaces it)."""
+    return ATLASES / (cell_key(cell).replace("/", "__") + ".atlas.npz")
+
+
 def run_cell(cell: dict, *, data: Path, threads: int, overrides: dict) -> dict:
     """Run one cell in a child process and return its full record (key, provenance, metrics)."""
     if cell["kind"] == "collection":
@@ -228,8 +254,10 @@ def run_cell(cell: dict, *, data: Path, threads: int, overrides: dict) -> dict:
     else:
         files, kps = [data / f"{cell['target']}.obj"], None
     spec = {"shapes": [str(f) for f in files], "keypoints": kps, "method": cell["method"], "preset": cell["preset"],
-            "seed": cell["seed"], "budget": cell["budget"], "threads": threads, "overrides": overrides}
+            "seed": cell["seed"], "budget": cell["budget"], "threads": threads, "overrides": overrides,
+            "save": str(atlas_path(cell))}
     rec = {"key": cell_key(cell), **cell, "overrides": overrides, "commit": git_commit(), "code_hash": code_hash(),
+           "eval_hash": eval_hash(), "atlas_file": str(atlas_path(cell).relative_to(ROOT)),
            "machine": {**machine(), "threads": threads},
            "started_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
            "load_before": list(os.getloadavg())}
@@ -288,7 +316,10 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
              "consistent with the paper's table, so the paper's figures [in brackets] are set beside those. "
              "Normals scaled by α = 0.01. `corr.` = the paper's correspondence L2 (φ_j(ψ_i(p)) against the true "
              "keypoint); `corr. surf.` = the same after snapping to shape j's surface (what `transfer` gives); "
-             "`L/R` = fraction of keypoints sent to the wrong side of the symmetry plane (docs/atlas.md). The floor "
+             "`L/R` = fraction of keypoints sent to the wrong side of the symmetry plane (docs/atlas.md); "
+             "`corr.²` = the mean *squared* distance of the same points (ours: Sec. 4 prints the plain distance but "
+             "calls it the L2 loss, which in PyTorch is the mean squared error; the paper's figure is set beside both "
+             "readings, and a column measured only on later cells shows its own count). The floor "
              "row is two independent samples of the input surface: differences below it are not resolved. "
              "Every method of a table has the same training budget (wall-clock, stated in its heading); "
              "evaluation runs outside it. Single-shape rows are on SHREC shapes, so the paper's single-shape "
@@ -309,7 +340,7 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
         paper = kind == "collection"
         head = ["row", "preset", "n", "Eq. 6 Ch.", "Eq. 13 EMD", "Ch.", "EMD", "normal Ch.", "normal EMD"]
         if kind == "collection":
-            head += ["corr.", "corr. surf.", "L/R"]
+            head += ["corr.", "corr. surf.", "L/R", "corr.²"]
         head += ["steps", "train s", "stale"]
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         rows = sorted({(r["method"], r["preset"]) for r in sel},
@@ -319,17 +350,21 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
             p = PAPER.get(method, (method,) + (None,) * 5)
             pk = dict(zip(PAPER_KEYS, p[1:]))
 
-            def cell(k, d=2):
+            def cell(k, d=2, paper_key=None):
                 s = _stats([r.get(k) for r in rs])
                 txt = _fmt(s, d)
-                if paper and k in pk and pk[k] is not None and s is not None:
-                    txt += f" [{pk[k]}]"
+                if s is not None and s[2] < len(rs):
+                    txt += f" (n = {s[2]})"
+                pkey = paper_key or k
+                if paper and pkey in pk and pk[pkey] is not None and s is not None:
+                    txt += f" [{pk[pkey]}]"
                 return txt
 
             vals = [f"{p[0]} `{method}`", preset, str(len(rs)), cell("chamfer_squared"), cell("emd_squared"),
                     cell("chamfer"), cell("emd"), cell("normal_chamfer"), cell("normal_emd")]
             if kind == "collection":
-                vals += [cell("correspondence_l2"), cell("correspondence_l2_surface"), cell("lr_swap_fraction")]
+                vals += [cell("correspondence_l2"), cell("correspondence_l2_surface"), cell("lr_swap_fraction"),
+                         cell("correspondence_l2_squared", paper_key="correspondence_l2")]
             stale = sum(record_hash(r) != current_hash for r in rs) if current_hash else 0
             vals += [_fmt(_stats([r.get("steps") for r in rs]), 0), _fmt(_stats([r.get("train_seconds") for r in rs]), 0),
                      str(stale)]
@@ -340,7 +375,7 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
         vals = ["floor (two samples of the input)", "", str(len(sel))] + [_fmt(fl[k]) for k in
                                                                           ("chamfer_squared", "emd_squared", "chamfer",
                                                                            "emd", "normal_chamfer", "normal_emd")]
-        vals += ["–"] * (3 if kind == "collection" else 0) + ["", "", ""]
+        vals += ["–"] * (4 if kind == "collection" else 0) + ["", "", ""]
         lines += ["| " + " | ".join(vals) + " |", ""]
         if kind == "collection":
             lines += targets(sel, fl) + [""]
@@ -372,6 +407,15 @@ def targets(sel: list[dict], floor: dict) -> list[str]:
         if c and an:
             out.append(f"- `full`/{preset} vs `atlasnet-1`: {c[0]:.2f} vs {an[0]:.2f} → "
                        + ("better" if c[0] < an[0] else f"worse by {c[0] - an[0]:.2f}"))
+        c2 = _stats([r.get("correspondence_l2_squared") for r in rs])
+        if c2:
+            out.append(f"- `full`/{preset}, read as the mean squared distance (n = {c2[2]}): {c2[0]:.2f} → "
+                       + ("met" if c2[0] <= 2.6 else f"missed by {c2[0] - 2.6:.2f}"))
+    an2 = _stats([r.get("correspondence_l2_squared") for r in best.get(("atlasnet-1", "fast"), [])])
+    if an2:
+        out.append(f"- `atlasnet-1` read as the mean squared distance (n = {an2[2]}): {an2[0]:.2f} against the "
+                   f"paper's 2.6 ± 0.8 for it (plain: "
+                   f"{_stats([r.get('correspondence_l2') for r in best[('atlasnet-1', 'fast')]])[0]:.2f})")
     return out
 
 

@@ -77,6 +77,20 @@ def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monk
     assert cols[2] == "2" and cols[5] == "2.50 ± 0.50 [2.3]"  # two seeds of Ch.; the paper's figure beside it
     assert "floor (two samples of the input)" in md and "SHORT" not in md
     assert "missed by" in md or "met" in md
+    # a metric measured only on a later cell shows its own count; the paper's figure stays beside it
+    with open(cells, "a") as f:
+        f.write("\n" + json.dumps({**recs[0], "key": recs[0]["key"].replace("seed0", "seed2"), "seed": 2,
+                            "correspondence_l2_squared": 0.7}) + "\n")
+    md = b.render(b.read_cells(cells), current_hash=b.code_hash())
+    row = next(line for line in md.splitlines() if "`full` | fast-warm" in line)
+    cols = [c.strip() for c in row.strip("|").split("|")]
+    assert cols[2] == "3" and cols[12] == "0.70 ± 0.00 (n = 1) [0.8]"
+    assert "read as the mean squared distance (n = 1): 0.70 → met" in md
+    # a change to the evaluation code alone re-runs nothing
+    monkeypatch.setattr(b, "eval_hash", lambda package=b.PACKAGE, commit=None: "changed")
+    n = len(calls)
+    assert b.main(args + ["--limit", "1", "--seeds", "0"]) == 0
+    assert len(calls) == n
     # a code change makes cells stale: they run again
     real = b.code_hash
     monkeypatch.setattr(b, "code_hash", lambda package=b.PACKAGE, commit=None: real(commit=commit) if commit

@@ -71,7 +71,7 @@ def test_surface_snapped_correspondence_against_a_brute_force_projection(tmp_pat
     for name in ("a", "b"):
         (tmp_path / f"{name}.txt").write_text("".join(f"{k}\n" for k in ids))
     ev = evaluate_atlas(atlas, keypoints=[tmp_path / "a.txt", tmp_path / "b.txt"], emd=False, points=200)
-    ref = []
+    ref, ref_sq, raw_sq = [], [], []
     for i, j in ((0, 1), (1, 0)):
         q = atlas.correspond(i, j, shapes[i].V[ids])
         sj = shapes[j]
@@ -79,8 +79,17 @@ def test_surface_snapped_correspondence_against_a_brute_force_projection(tmp_pat
         snapped = np.clip(np.c_[q[:, :2], np.full(len(q), lo[2])], lo, hi)  # closest point on a flat rectangle
         assert np.allclose(snap_to_surface(sj, q), snapped, atol=1e-9)
         ref.append(100 * np.linalg.norm(snapped - sj.V[ids], axis=1).mean())
+        ref_sq.append(100 * sum(float((snapped[k] - sj.V[ids[k]]) @ (snapped[k] - sj.V[ids[k]]))
+                                for k in range(len(ids))) / len(ids))
+        raw_sq.append(100 * sum(float((q[k] - sj.V[ids[k]]) @ (q[k] - sj.V[ids[k]])) for k in range(len(ids))) / len(ids))
     assert ev["correspondence_l2_surface"] == pytest.approx(np.mean(ref), rel=1e-9)
     assert [p["l2_surface"] for p in ev["pairs"]] == pytest.approx(ref, rel=1e-9)
+    # the squared variants (mean ‖q − q_gt‖²) against a loop over the keypoints
+    assert ev["correspondence_l2_surface_squared"] == pytest.approx(np.mean(ref_sq), rel=1e-9)
+    assert ev["correspondence_l2_squared"] == pytest.approx(np.mean(raw_sq), rel=1e-9)
+    # Jensen: mean of squares ≥ square of the mean (both ×100, so compare in metres)
+    for p in ev["pairs"]:
+        assert p["l2_squared"] / 100 >= (p["l2"] / 100) ** 2 - 1e-12
 
 
 def test_atlas_ply_reader_refuses_malformed_files(tmp_path):

@@ -25,6 +25,13 @@ distribution P and mapped with φ̃ (points and normals from the Jacobian), and
   teddy and ant): the fraction of keypoints sent to the wrong side of shape
   j's symmetry plane, see :func:`symmetry_plane` and :func:`side_swaps`
   (``None`` when the keypoints are not mirror-symmetric).
+* ``correspondence_l2_squared`` and ``correspondence_l2_surface_squared``
+  (ours): the mean *squared* distance ‖q − q_gt‖² of the same points. Sec. 4
+  prints the plain distance and calls it "the L2 loss"; in PyTorch's vocabulary
+  that name is the mean squared error, and the paper's printed Eq. 6 / Eq. 13 are
+  squared while its table fits plain distances, so its printed formulas do not
+  settle which one its correspondence column holds. Both are reported; the
+  headline ``correspondence_l2`` stays the printed one.
 
 ``floor`` holds the same metrics between two independent 2000-point samples
 of the input surface: no reconstruction can beat it on average. The headline
@@ -228,6 +235,8 @@ def evaluate_atlas(atlas, *, points: int = 2000, keypoints: Optional[Sequence[st
     doc["floor"] = {k: float(np.mean([r["floor"][k] for r in per_shape])) for k in per_shape[0]["floor"]}
     doc["correspondence_l2"] = None
     doc["correspondence_l2_surface"] = None
+    doc["correspondence_l2_squared"] = None
+    doc["correspondence_l2_surface_squared"] = None
     doc["lr_swap_fraction"] = None
     if keypoints:
         kps = read_atlas_keypoints(atlas, keypoints)
@@ -244,9 +253,11 @@ def evaluate_atlas(atlas, *, points: int = 2000, keypoints: Optional[Sequence[st
                     continue
                 q = atlas.correspond(i, j, kps[i], seed=seed)
                 qs = snap_to_surface(atlas.shapes[j], q)
+                d, ds = np.linalg.norm(q - kps[j], axis=1), np.linalg.norm(qs - kps[j], axis=1)
                 rec = {"from": atlas.shapes[i].name, "to": atlas.shapes[j].name,
-                       "l2": UNITS * float(np.linalg.norm(q - kps[j], axis=1).mean()),
-                       "l2_surface": UNITS * float(np.linalg.norm(qs - kps[j], axis=1).mean())}
+                       "l2": UNITS * float(d.mean()), "l2_surface": UNITS * float(ds.mean()),
+                       "l2_squared": UNITS * float((d ** 2).mean()),
+                       "l2_surface_squared": UNITS * float((ds ** 2).mean())}
                 if symmetric:
                     wrong, counted = side_swaps(qs, kps[j], planes[j])
                     rec["swapped"], rec["sided"] = wrong, counted
@@ -254,7 +265,9 @@ def evaluate_atlas(atlas, *, points: int = 2000, keypoints: Optional[Sequence[st
         doc["pairs"] = pairs
         if pairs:
             doc["correspondence_l2"] = float(np.mean([p["l2"] for p in pairs]))
-            doc["correspondence_l2_surface"] = float(np.mean([p["l2_surface"] for p in pairs]))
+            for key, pk in (("correspondence_l2_surface", "l2_surface"), ("correspondence_l2_squared", "l2_squared"),
+                            ("correspondence_l2_surface_squared", "l2_surface_squared")):
+                doc[key] = float(np.mean([p[pk] for p in pairs]))
             if symmetric:
                 doc["lr_swap_fraction"] = float(sum(p["swapped"] for p in pairs)
                                                 / max(sum(p["sided"] for p in pairs), 1))

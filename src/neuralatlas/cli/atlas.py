@@ -160,6 +160,8 @@ def cmd_atlas_eval(args: argparse.Namespace) -> int:
         print(f"  {k:26s} {'-' if v is None else f'{v:.3f}':>8s}" + (f"   [{paper}]" if paper is not None else ""))
     if doc.get("lr_swap_fraction") is not None:
         print(f"  {'lr_swap_fraction':26s} {doc['lr_swap_fraction']:8.3f}   (keypoints sent to the wrong side)")
+    if doc.get("correspondence_l2_squared") is not None:
+        print(f"  {'correspondence_l2_squared':26s} {doc['correspondence_l2_squared']:8.3f}   (mean squared distance)")
     print(f"  {'chamfer_squared':26s} {doc['chamfer_squared']:8.3f}   (Eq. 6)")
     for r in doc["per_shape"]:
         print(f"  {r['shape']:26s} chamfer {r['chamfer']:.3f}  emd {r.get('emd', float('nan')):.3f}  "
