@@ -11,7 +11,8 @@ No training, nothing timed that matters: per collection (teddy_1-4, ant_1-4, nor
 * the *identity* correspondence: the atlas table's correspondence L2 (×10⁻², normalised
   coordinates of the target shape, mean over the 12 ordered pairs) when every keypoint of shape i
   is simply sent to its own normalised coordinates on shape j. The SHREC shapes are roughly
-  aligned, so a map worse than this has learnt nothing about correspondence.
+  aligned, so a map worse than this has learnt nothing about correspondence. Also its mean
+  *squared* distance (the atlas table's ``corr.²`` reading of the paper's "L2 loss").
 
 One cell per collection in results/keypoints.cells.jsonl; writes keypoints.json and keypoints.md.
 """
@@ -31,7 +32,7 @@ CAPTION = ("The SHREC'07 keypoints as yardsticks (no training, no budget): mirro
            "shape's keypoints (mean ‖reflect(p_k) − p_π(k)‖ over their RMS radius; `SYMMETRY_TOLERANCE` is 0.35), the "
            "angle of the mirror plane's normal to the x axis, the keypoints that have a side, and the correspondence "
            "L2 of the identity map of normalised coordinates (×10⁻², mean over the ordered pairs, as in the atlas "
-           "table).")
+           "table), as the mean distance and as the mean squared distance (`corr.²`).")
 
 
 def one(name: str) -> dict:
@@ -52,10 +53,12 @@ def one(name: str) -> dict:
         per.append({"shape": s, "keypoints": len(P), "residual": round(pl["residual"], 4),
                     "symmetric": bool(pl["symmetric"]), "normal_to_x_deg": round(angle, 1),
                     "sided": int((keypoint_sides(P, pl) != 0).sum())})
-    pairs = [UNITS * float(np.linalg.norm(kps[i] - kps[j], axis=1).mean())
-             for i in range(len(kps)) for j in range(len(kps)) if i != j]
+    ordered = [(i, j) for i in range(len(kps)) for j in range(len(kps)) if i != j]
+    pairs = [UNITS * float(np.linalg.norm(kps[i] - kps[j], axis=1).mean()) for i, j in ordered]
+    squared = [UNITS * float((np.linalg.norm(kps[i] - kps[j], axis=1) ** 2).mean()) for i, j in ordered]
     return {"collection": name, "shapes": per, "identity_correspondence_l2": float(np.mean(pairs)),
-            "identity_pairs_min_max": [min(pairs), max(pairs)]}
+            "identity_pairs_min_max": [min(pairs), max(pairs)],
+            "identity_correspondence_l2_squared": float(np.mean(squared))}
 
 
 def table(cells: list[dict]) -> str:
@@ -65,9 +68,10 @@ def table(cells: list[dict]) -> str:
         for s in r["shapes"]:
             rows.append([r["collection"], s["shape"], f"{s['residual']:.2f}", "yes" if s["symmetric"] else "no",
                          f"{s['normal_to_x_deg']:.1f}", f"{s['sided']} / {s['keypoints']}",
-                         f"{r['identity_correspondence_l2']:.1f}"])
+                         f"{r['identity_correspondence_l2']:.1f}",
+                         f"{r['identity_correspondence_l2_squared']:.2f}"])
     return markdown_table(["collection", "shape", "symmetry residual", "symmetric", "normal ∠ x °", "keypoints with a side",
-                           "identity correspondence (collection)"], rows)
+                           "identity correspondence (collection)", "identity corr.² (collection)"], rows)
 
 
 def run(argv=None) -> None:
