@@ -60,6 +60,9 @@ def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monk
     for k in ("commit", "code_hash", "machine", "load_before", "load_after", "wall_seconds", "train_seconds"):
         assert k in r
     assert {"cpu", "cores", "torch", "threads"} <= set(r["machine"])
+    # the evaluation code's hash is recorded, and the child is told where to keep the trained atlas
+    assert r["eval_hash"] == b.eval_hash() and r["eval_hash"] != r["code_hash"]
+    assert calls[0]["save"] == str(b.ROOT / r["atlas_file"]) and calls[0]["save"].endswith("seed0.atlas.npz")
     # a second invocation skips the finished cell and runs the next one
     assert b.main(args + ["--limit", "1"]) == 0
     recs = b.read_cells(cells)
