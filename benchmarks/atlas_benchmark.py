@@ -20,7 +20,10 @@ is run again (the old record stays, marked stale in the table). ``evaluate.py`` 
 its own (``eval_hash``): a change there re-runs nothing, because a metric's definition never
 changes under its name (a new definition is a new key). A metric added later is blank for
 the cells measured before it, and its column shows its own count. Each cell's atlas is kept
-in ``benchmarks/cache/atlas_cells/`` (git-ignored) for later inspection. ``--render`` (and every run) writes ``atlas_cells.md`` from whatever
+in ``benchmarks/cache/atlas_cells/`` (git-ignored; ``atlas_file`` in the record), so after the
+new cells every run re-evaluates the kept atlases of records that lack a metric added since
+(training provenance kept, the new evaluation dated in ``reevaluated``); ``--fill`` also re-runs
+such cells whose atlas was not kept (every cell measured before the atlases were kept). ``--render`` (and every run) writes ``atlas_cells.md`` from whatever
 cells exist: mean ± std over the seeds present, with their count, per table of one kind and
 budget, the sampling floor as its own row, Eq. 6 / Eq. 13 and the released-code variants
 side by side, and the paper's SHREC figures only beside collection rows.
@@ -28,6 +31,7 @@ side by side, and the paper's SHREC figures only beside collection rows.
     python benchmarks/atlas_benchmark.py --deadline 01:00           # run cells until 01:00 UTC
     python benchmarks/atlas_benchmark.py --budget-collection 600 --budget-single 300 --limit 4
     python benchmarks/atlas_benchmark.py --render                   # only the table
+    python benchmarks/atlas_benchmark.py --fill --deadline 06:00    # then bring older cells up to the metrics
 """
 from __future__ import annotations
 
@@ -221,29 +225,72 @@ def run_one(spec: dict) -> dict:
     if spec.get("save"):
         Path(spec["save"]).parent.mkdir(parents=True, exist_ok=True)
         atlas.save(spec["save"])
-    t1 = time.perf_counter()
-    ev = evaluate_atlas(atlas, keypoints=spec.get("keypoints"), seed=spec["seed"])
-    out = {k: ev.get(k) for k in METRICS}
-    out.update({"floor": ev["floor"], "train_seconds": round(train_s, 1), "eval_seconds": round(time.perf_counter() - t1, 1),
+    out = _evaluation(atlas, spec)
+    out.update({"train_seconds": round(train_s, 1),
                 "steps": atlas.train["steps"], "seconds_per_step": atlas.train["seconds_per_step"],
-                "warm_start": atlas.train.get("warm_start"), "pairs": ev.get("pairs"),
-                "torch_threads": torch.get_num_threads(),
+                "warm_start": atlas.train.get("warm_start"), "torch_threads": torch.get_num_threads(),
                 "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)})
     return out
 
 
-def _child(spec: dict) -> dict:
+def _evaluation(atlas, spec: dict) -> dict:
+    """The metrics part of a record: every key of :data:`METRICS`, the floor, the pairs, the seconds."""
+    from neuralatlas.atlas import evaluate_atlas
+
+    t1 = time.perf_counter()
+    ev = evaluate_atlas(atlas, keypoints=spec.get("keypoints"), seed=spec["seed"], points=spec.get("points", 2000))
+    out = {k: ev.get(k) for k in METRICS}
+    out.update({"floor": ev["floor"], "pairs": ev.get("pairs"), "eval_seconds": round(time.perf_counter() - t1, 1)})
+    return out
+
+
+def evaluate_kept(spec: dict) -> dict:
+    """Evaluate a kept atlas (``spec["atlas"]``) again, in a child process: the metrics part of a record."""
+    import torch
+
+    torch.set_num_threads(spec["threads"])
+    from neuralatlas.atlas.result import SurfaceAtlas
+
+    return _evaluation(SurfaceAtlas.load(spec["atlas"]), spec)
+
+
+def incomplete(rec: dict) -> bool:
+    """Whether a record lacks a metric the evaluation now computes (it was measured before that metric existed)."""
+    keys = METRICS if rec.get("kind") == "collection" else [k for k in METRICS if "correspondence" not in k
+                                                             and k != "lr_swap_fraction"]
+    return "error" not in rec and any(k not in rec for k in keys)
+
+
+def reevaluate_cell(rec: dict, *, data: Path, threads: int) -> dict:
+    """A record's kept atlas evaluated by the current evaluation code: the record with its metrics replaced.
+
+    Training provenance (commit, code hash, seconds, steps, load during training) stays; the new
+    evaluation is dated in ``reevaluated`` (UTC, evaluation hash, load).
+    """
+    kps = ([str(data / f"{rec['target']}_{k}.vts") for k in range(1, 5)] if rec["kind"] == "collection" else None)
+    spec = {"atlas": str(ROOT / rec["atlas_file"]), "keypoints": kps, "seed": rec["seed"], "threads": threads}
+    started = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    load = list(os.getloadavg())
+    got = _child(spec, flag="--evaluate")
+    if "error" in got:
+        return {**rec, **got}
+    return {**rec, **got, "eval_hash": eval_hash(),
+            "reevaluated": {"utc": started, "eval_hash": eval_hash(), "load_before": load,
+                            "load_after": list(os.getloadavg()), "previous_eval_hash": rec.get("eval_hash")}}
+
+
+def _child(spec: dict, flag: str = "--one") -> dict:
     env = dict(os.environ, OMP_NUM_THREADS=str(spec["threads"]), MKL_NUM_THREADS=str(spec["threads"]))
-    p = subprocess.run([sys.executable, __file__, "--one", json.dumps(spec)], capture_output=True, text=True,
+    p = subprocess.run([sys.executable, __file__, flag, json.dumps(spec)], capture_output=True, text=True,
                        env=env, cwd=ROOT)
     if p.returncode != 0:
         return {"error": (p.stderr.strip().splitlines() or ["?"])[-1]}
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
-def atlas_path(cell: dict) -> Path:
-    """Where a cell's trained atlas is kept (one file per key; a re-run replaces it)."""
-    return ATLASES / (cell_key(cell).replace("/", "__") + ".atlas.npz")
+def atlas_path(cell: dict, started: str) -> Path:
+    """Where a cell's trained atlas is kept: one file per key and start time (a re-run keeps the older one)."""
+    return ATLASES / (cell_key(cell).replace("/", "__") + "__" + started.replace(":", "").replace("-", "") + ".atlas.npz")
 
 
 def run_cell(cell: dict, *, data: Path, threads: int, overrides: dict) -> dict:
@@ -253,13 +300,14 @@ def run_cell(cell: dict, *, data: Path, threads: int, overrides: dict) -> dict:
         kps = [str(f.with_suffix(".vts")) for f in files]
     else:
         files, kps = [data / f"{cell['target']}.obj"], None
+    started = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     spec = {"shapes": [str(f) for f in files], "keypoints": kps, "method": cell["method"], "preset": cell["preset"],
             "seed": cell["seed"], "budget": cell["budget"], "threads": threads, "overrides": overrides,
-            "save": str(atlas_path(cell))}
+            "save": str(atlas_path(cell, started))}
     rec = {"key": cell_key(cell), **cell, "overrides": overrides, "commit": git_commit(), "code_hash": code_hash(),
-           "eval_hash": eval_hash(), "atlas_file": str(atlas_path(cell).relative_to(ROOT)),
+           "eval_hash": eval_hash(), "atlas_file": str(atlas_path(cell, started).relative_to(ROOT)),
            "machine": {**machine(), "threads": threads},
-           "started_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+           "started_utc": started,
            "load_before": list(os.getloadavg())}
     t0 = time.perf_counter()
     rec.update(_child(spec))
@@ -432,9 +480,40 @@ def _deadline(text: Optional[str]) -> Optional[float]:
     return t.timestamp()
 
 
+def _complete(todo: list[dict], args, h: str, stop_at: Optional[float], table: Path, overrides: dict) -> int:
+    """Bring finished cells up to the current evaluation: re-evaluate kept atlases; with ``--fill``, re-run the rest.
+
+    Returns how many cells were re-run or re-evaluated.
+    """
+    n = 0
+    for c in todo:
+        latest = {r["key"]: r for r in _latest(read_cells(args.cells), h)}
+        rec = latest.get(cell_key(c))
+        if rec is None or record_hash(rec) != h or not incomplete(rec):
+            continue
+        if args.limit is not None and n >= args.limit:
+            break
+        kept = rec.get("atlas_file") and (ROOT / rec["atlas_file"]).is_file()
+        if not kept and not args.fill:
+            continue
+        need = (180 if kept else c["budget"] + 150) if c["kind"] == "collection" else (60 if kept else c["budget"] + 60)
+        if stop_at is not None and time.time() + need > stop_at:
+            print(f"stop: completing {cell_key(c)} needs ~{need:.0f} s, past the deadline", flush=True)
+            break
+        print(f"{'re-evaluate' if kept else 're-run (--fill)'} {cell_key(c)}: its record lacks "
+              f"{[k for k in METRICS if k not in rec]} …", flush=True)
+        new = (reevaluate_cell(rec, data=args.data, threads=args.threads) if kept
+               else run_cell(c, data=args.data, threads=args.threads, overrides=overrides))
+        append_cell(args.cells, new)
+        n += 1
+        table.write_text(render(read_cells(args.cells), current_hash=h))
+    return n
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--one", help=argparse.SUPPRESS)
+    ap.add_argument("--evaluate", help=argparse.SUPPRESS)
     ap.add_argument("--data", type=Path, default=DATA, help="folder with the SHREC'07 {name}_{k}.obj/.vts files")
     ap.add_argument("--cells", type=Path, default=RESULTS / "atlas_cells.jsonl")
     ap.add_argument("--table", type=Path, default=None, help="markdown output (default: beside --cells, .md)")
@@ -449,11 +528,17 @@ def main(argv=None) -> int:
     ap.add_argument("--limit", type=int, default=None, help="run at most this many cells")
     ap.add_argument("--deadline", default=None, help="HH:MM UTC: start no cell that could not finish by then")
     ap.add_argument("--force", action="store_true", help="run cells even when done with the current code")
+    ap.add_argument("--fill", action="store_true",
+                    help="after the new cells, re-run finished cells whose record lacks a metric added since and "
+                         "whose atlas was not kept (kept atlases are always re-evaluated instead)")
     ap.add_argument("--render", action="store_true", help="only render the table from the cells file")
     ap.add_argument("--dry-run", action="store_true", help="print the cells that would run")
     args = ap.parse_args(argv)
     if args.one:
         print(json.dumps(run_one(json.loads(args.one))))
+        return 0
+    if args.evaluate:
+        print(json.dumps(evaluate_kept(json.loads(args.evaluate))))
         return 0
     table = args.table or args.cells.with_suffix(".md")
     h = code_hash()
@@ -463,6 +548,7 @@ def main(argv=None) -> int:
     overrides = json.loads(args.override)
     stop_at = _deadline(args.deadline)
     ran = 0
+    stopped = False
     if not args.render:
         for c in todo:
             done = done_keys(read_cells(args.cells), h)
@@ -470,11 +556,13 @@ def main(argv=None) -> int:
                 print(f"skip {cell_key(c)} (done with code {h})", flush=True)
                 continue
             if args.limit is not None and ran >= args.limit:
+                stopped = True
                 break
             # a cell needs its budget plus set-up and evaluation (about 2 min for a collection)
             need = c["budget"] + (150 if c["kind"] == "collection" else 60)
             if stop_at is not None and time.time() + need > stop_at:
                 print(f"stop: {cell_key(c)} needs ~{need:.0f} s, past the deadline", flush=True)
+                stopped = True
                 break
             if args.dry_run:
                 print(f"would run {cell_key(c)}")
@@ -487,6 +575,8 @@ def main(argv=None) -> int:
             print(f"  {rec.get('error') or {k: rec.get(k) for k in ('chamfer', 'emd', 'correspondence_l2', 'train_seconds')}}",
                   flush=True)
             table.write_text(render(read_cells(args.cells), current_hash=h))
+        if not stopped and not args.dry_run:
+            ran += _complete(todo, args, h, stop_at, table, overrides)
     table.parent.mkdir(parents=True, exist_ok=True)
     table.write_text(render(read_cells(args.cells), current_hash=h))
     print(f"wrote {table} ({ran} cell(s) run)")

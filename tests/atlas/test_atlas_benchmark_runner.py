@@ -14,8 +14,8 @@ def _bench():
 
 
 def _fake_child(calls):
-    def child(spec):
-        calls.append(spec)
+    def child(spec, flag="--one"):
+        calls.append({**spec, "flag": flag})
         s = spec["seed"]
         return {"chamfer": 2.0 + s, "emd": 5.0 + s, "chamfer_squared": 0.1, "emd_squared": 0.3, "normal_chamfer": 0.2,
                 "normal_emd": 0.4, "correspondence_l2": 3.0 + s if spec["keypoints"] else None,
@@ -62,7 +62,7 @@ def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monk
     assert {"cpu", "cores", "torch", "threads"} <= set(r["machine"])
     # the evaluation code's hash is recorded, and the child is told where to keep the trained atlas
     assert r["eval_hash"] == b.eval_hash() and r["eval_hash"] != r["code_hash"]
-    assert calls[0]["save"] == str(b.ROOT / r["atlas_file"]) and calls[0]["save"].endswith("seed0.atlas.npz")
+    assert calls[0]["save"] == str(b.ROOT / r["atlas_file"]) and "seed0__" in calls[0]["save"] and calls[0]["save"].endswith(".atlas.npz")
     # a second invocation skips the finished cell and runs the next one
     assert b.main(args + ["--limit", "1"]) == 0
     recs = b.read_cells(cells)
@@ -101,3 +101,64 @@ def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monk
     n = len(calls)
     assert b.main(args + ["--limit", "1"]) == 0
     assert len(calls) == n + 1 and calls[-1]["preset"] == "fast-warm"
+
+
+def test_runner_completes_records_that_lack_a_later_metric(tmp_path, monkeypatch):
+    """A record measured before a metric existed is re-evaluated from its kept atlas (training provenance kept),
+    or, without a kept atlas, re-run only with --fill."""
+    b = _bench()
+    calls = []
+    monkeypatch.setattr(b, "_child", _fake_child(calls))
+    cells = tmp_path / "cells.jsonl"
+    args = ["--cells", str(cells), "--data", str(tmp_path), "--seeds", "0", "--collections", "teddy",
+            "--only", "atlasnet-1", "--kinds", "collection"]
+    assert b.main(args) == 0 and len(calls) == 1
+    old = b.read_cells(cells)[0]
+    assert b.incomplete(old)  # the fake evaluation has no squared correspondence
+    # no kept atlas: nothing more happens without --fill
+    assert b.main(args) == 0 and len(calls) == 1
+    # with --fill the cell is trained again
+    assert b.main(args + ["--fill"]) == 0 and len(calls) == 2 and calls[-1]["flag"] == "--one"
+    # a kept atlas is re-evaluated instead, and the record keeps its training provenance
+    kept = tmp_path / "kept.atlas.npz"
+    kept.write_bytes(b"x")
+    rec = {**b.read_cells(cells)[-1], "atlas_file": str(kept), "train_seconds": 1799.0, "steps": 77}
+    b.append_cell(cells, rec)
+    monkeypatch.setattr(b, "_child", lambda spec, flag="--one": calls.append({**spec, "flag": flag}) or {
+        **{k: 1.0 for k in b.METRICS}, "floor": {}, "pairs": [], "eval_seconds": 3.0})
+    assert b.main(args) == 0
+    assert calls[-1]["flag"] == "--evaluate" and calls[-1]["atlas"] == str(kept)
+    assert calls[-1]["keypoints"][0].endswith("teddy_1.vts")
+    new = b.read_cells(cells)[-1]
+    assert not b.incomplete(new) and new["correspondence_l2_squared"] == 1.0
+    assert (new["train_seconds"], new["steps"], new["commit"]) == (1799.0, 77, rec["commit"])
+    assert new["reevaluated"]["eval_hash"] == b.eval_hash()
+    n = len(calls)
+    assert b.main(args) == 0 and len(calls) == n  # complete now: nothing to do
+
+
+def test_a_kept_atlas_evaluates_as_the_trained_one(tmp_path):
+    """The runner's re-evaluation of a kept atlas gives the metrics of the atlas it was saved from."""
+    import numpy as np
+
+    from neuralatlas.atlas import atlas_config, evaluate_atlas, fit_atlas, shape_from_arrays
+
+    b = _bench()
+    u = np.linspace(-1, 1, 9)
+    U, V = np.meshgrid(u, u)
+    P = np.c_[U.ravel(), V.ravel(), 0.2 * U.ravel() ** 2]
+    i, j = np.meshgrid(np.arange(8), np.arange(8))
+    a = (j * 9 + i).ravel()
+    F = np.r_[np.c_[a, a + 1, a + 10], np.c_[a, a + 10, a + 9]]
+    atlas = fit_atlas([shape_from_arrays(V=P, F=F, name="a"), shape_from_arrays(V=P * [1, 0.7, 1], F=F, name="b")],
+                      atlas_config("fast", "full", steps=3, points=100, components=50, hidden=16, layers=2,
+                                   latent_dim=4, pool=300), seed=0)
+    for name in ("a", "b"):
+        (tmp_path / f"{name}.txt").write_text("0\n4\n40\n80\n")
+    kps = [str(tmp_path / "a.txt"), str(tmp_path / "b.txt")]
+    atlas.save(tmp_path / "k.atlas.npz")
+    again = b.evaluate_kept({"atlas": str(tmp_path / "k.atlas.npz"), "keypoints": kps, "seed": 0, "threads": 1,
+                            "points": 150})
+    ev = evaluate_atlas(atlas, keypoints=kps, seed=0, points=150)
+    for k in b.METRICS:
+        assert (again[k] is None and ev[k] is None) or abs(again[k] - ev[k]) <= 1e-6 * max(1.0, abs(ev[k])), k
