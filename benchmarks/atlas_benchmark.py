@@ -20,10 +20,13 @@ is run again (the old record stays, marked stale in the table). ``evaluate.py`` 
 its own (``eval_hash``): a change there re-runs nothing, because a metric's definition never
 changes under its name (a new definition is a new key). A metric added later is blank for
 the cells measured before it, and its column shows its own count. Each cell's atlas is kept
-in ``benchmarks/cache/atlas_cells/`` (git-ignored; ``atlas_file`` in the record), so after the
-new cells every run re-evaluates the kept atlases of records that lack a metric added since
-(training provenance kept, the new evaluation dated in ``reevaluated``); ``--fill`` also re-runs
-such cells whose atlas was not kept (every cell measured before the atlases were kept). ``--render`` (and every run) writes ``atlas_cells.md`` from whatever
+in ``benchmarks/cache/atlas_cells/`` (git-ignored; ``atlas_file`` in the record). After the
+new cells (or where the deadline or ``--limit`` stopped them), a run re-evaluates, among the
+cells it selects, the kept atlases of records that lack a metric added since (training
+provenance kept, the new evaluation dated in ``reevaluated``); ``--fill`` then trains again the
+cells whose atlas is not there (in a fresh clone, whose cache is empty, that is every cell
+lacking the metric: about 30 minutes each), a new measurement that replaces the old one in the
+table while the old record stays in the file. ``--render`` (and every run) writes ``atlas_cells.md`` from whatever
 cells exist: mean ± std over the seeds present, with their count, per table of one kind and
 budget, the sampling floor as its own row, Eq. 6 / Eq. 13 and the released-code variants
 side by side, and the paper's SHREC figures only beside collection rows.
@@ -265,7 +268,8 @@ def reevaluate_cell(rec: dict, *, data: Path, threads: int) -> dict:
     """A record's kept atlas evaluated by the current evaluation code: the record with its metrics replaced.
 
     Training provenance (commit, code hash, seconds, steps, load during training) stays; the new
-    evaluation is dated in ``reevaluated`` (UTC, evaluation hash, load).
+    evaluation is dated in ``reevaluated`` (UTC, commit, evaluation hash, load, the one it replaces).
+    On failure, ``{"error": …}`` alone.
     """
     kps = ([str(data / f"{rec['target']}_{k}.vts") for k in range(1, 5)] if rec["kind"] == "collection" else None)
     spec = {"atlas": str(ROOT / rec["atlas_file"]), "keypoints": kps, "seed": rec["seed"], "threads": threads}
@@ -273,10 +277,11 @@ def reevaluate_cell(rec: dict, *, data: Path, threads: int) -> dict:
     load = list(os.getloadavg())
     got = _child(spec, flag="--evaluate")
     if "error" in got:
-        return {**rec, **got}
+        return got
     return {**rec, **got, "eval_hash": eval_hash(),
-            "reevaluated": {"utc": started, "eval_hash": eval_hash(), "load_before": load,
-                            "load_after": list(os.getloadavg()), "previous_eval_hash": rec.get("eval_hash")}}
+            "reevaluated": {"utc": started, "commit": git_commit(), "eval_hash": eval_hash(), "load_before": load,
+                            "load_after": list(os.getloadavg()), "previous_eval_hash": rec.get("eval_hash"),
+                            "previous": rec.get("reevaluated")}}
 
 
 def _child(spec: dict, flag: str = "--one") -> dict:
@@ -366,7 +371,7 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
              "keypoint); `corr. surf.` = the same after snapping to shape j's surface (what `transfer` gives); "
              "`L/R` = fraction of keypoints sent to the wrong side of the symmetry plane (docs/atlas.md); "
              "`corr.²` = the mean *squared* distance of the same points (ours: Sec. 4 prints the plain distance but "
-             "calls it the L2 loss, which in PyTorch is the mean squared error; the paper's figure is set beside both "
+             "calls it the L2 loss, a name also used for the squared error; the paper's figure is set beside both "
              "readings, and a column measured only on later cells shows its own count). The floor "
              "row is two independent samples of the input surface: differences below it are not resolved. "
              "Every method of a table has the same training budget (wall-clock, stated in its heading); "
@@ -480,33 +485,47 @@ def _deadline(text: Optional[str]) -> Optional[float]:
     return t.timestamp()
 
 
-def _complete(todo: list[dict], args, h: str, stop_at: Optional[float], table: Path, overrides: dict) -> int:
-    """Bring finished cells up to the current evaluation: re-evaluate kept atlases; with ``--fill``, re-run the rest.
+def _complete(todo: list[dict], args, h: str, stop_at: Optional[float], table: Path, overrides: dict,
+              limit: Optional[int]) -> int:
+    """Bring finished cells up to the current evaluation, at most ``limit`` of them.
 
-    Returns how many cells were re-run or re-evaluated.
+    First every kept atlas whose record lacks a metric added since is evaluated again (a few
+    minutes each); then, with ``--fill``, the cells whose atlas was not kept are trained again (a
+    new measurement that replaces the old one in the table; the old record stays in the file).
+    Returns how many cells were re-evaluated or re-run (or would be, with ``--dry-run``).
     """
     n = 0
-    for c in todo:
-        latest = {r["key"]: r for r in _latest(read_cells(args.cells), h)}
-        rec = latest.get(cell_key(c))
-        if rec is None or record_hash(rec) != h or not incomplete(rec):
-            continue
-        if args.limit is not None and n >= args.limit:
+    for fill in (False, True):
+        if fill and not args.fill:
             break
-        kept = rec.get("atlas_file") and (ROOT / rec["atlas_file"]).is_file()
-        if not kept and not args.fill:
-            continue
-        need = (180 if kept else c["budget"] + 150) if c["kind"] == "collection" else (60 if kept else c["budget"] + 60)
-        if stop_at is not None and time.time() + need > stop_at:
-            print(f"stop: completing {cell_key(c)} needs ~{need:.0f} s, past the deadline", flush=True)
-            break
-        print(f"{'re-evaluate' if kept else 're-run (--fill)'} {cell_key(c)}: its record lacks "
-              f"{[k for k in METRICS if k not in rec]} …", flush=True)
-        new = (reevaluate_cell(rec, data=args.data, threads=args.threads) if kept
-               else run_cell(c, data=args.data, threads=args.threads, overrides=overrides))
-        append_cell(args.cells, new)
-        n += 1
-        table.write_text(render(read_cells(args.cells), current_hash=h))
+        for c in todo:
+            if limit is not None and n >= limit:
+                return n
+            latest = {r["key"]: r for r in _latest(read_cells(args.cells), h)}
+            rec = latest.get(cell_key(c))
+            if rec is None or record_hash(rec) != h or not incomplete(rec):
+                continue
+            kept = bool(rec.get("atlas_file")) and (ROOT / rec["atlas_file"]).is_file()
+            if kept == fill:
+                continue
+            need = (c["budget"] if fill else 0) + (240 if c["kind"] == "collection" else 60)
+            if stop_at is not None and time.time() + need > stop_at:
+                print(f"skip completing {cell_key(c)}: needs ~{need:.0f} s, past the deadline", flush=True)
+                continue
+            what = "re-run (--fill)" if fill else "re-evaluate"
+            if args.dry_run:
+                print(f"would {what} {cell_key(c)}")
+                n += 1
+                continue
+            print(f"{what} {cell_key(c)}: its record lacks {[k for k in METRICS if k not in rec]} …", flush=True)
+            new = (run_cell(c, data=args.data, threads=args.threads, overrides=overrides) if fill
+                   else reevaluate_cell(rec, data=args.data, threads=args.threads))
+            if "error" in new and not fill:
+                print(f"  failed: {new['error']} (the record stays as it was)", flush=True)
+                continue
+            append_cell(args.cells, new)
+            n += 1
+            table.write_text(render(read_cells(args.cells), current_hash=h))
     return n
 
 
@@ -548,7 +567,6 @@ def main(argv=None) -> int:
     overrides = json.loads(args.override)
     stop_at = _deadline(args.deadline)
     ran = 0
-    stopped = False
     if not args.render:
         for c in todo:
             done = done_keys(read_cells(args.cells), h)
@@ -556,13 +574,11 @@ def main(argv=None) -> int:
                 print(f"skip {cell_key(c)} (done with code {h})", flush=True)
                 continue
             if args.limit is not None and ran >= args.limit:
-                stopped = True
                 break
             # a cell needs its budget plus set-up and evaluation (about 2 min for a collection)
             need = c["budget"] + (150 if c["kind"] == "collection" else 60)
             if stop_at is not None and time.time() + need > stop_at:
                 print(f"stop: {cell_key(c)} needs ~{need:.0f} s, past the deadline", flush=True)
-                stopped = True
                 break
             if args.dry_run:
                 print(f"would run {cell_key(c)}")
@@ -575,11 +591,11 @@ def main(argv=None) -> int:
             print(f"  {rec.get('error') or {k: rec.get(k) for k in ('chamfer', 'emd', 'correspondence_l2', 'train_seconds')}}",
                   flush=True)
             table.write_text(render(read_cells(args.cells), current_hash=h))
-        if not stopped and not args.dry_run:
-            ran += _complete(todo, args, h, stop_at, table, overrides)
+        left = None if args.limit is None else max(args.limit - ran, 0)
+        ran += _complete(todo, args, h, stop_at, table, overrides, left)
     table.parent.mkdir(parents=True, exist_ok=True)
     table.write_text(render(read_cells(args.cells), current_hash=h))
-    print(f"wrote {table} ({ran} cell(s) run)")
+    print(f"wrote {table} ({ran} cell(s) run or re-evaluated)")
     return 0
 
 

@@ -32,6 +32,23 @@ def test_code_hash_of_a_clean_commit_is_the_hash_of_its_files():
     assert b.record_hash({"commit": "x" * 39 + "+dirty", "code_hash": "abc"}) == "abc"
 
 
+def test_an_evaluation_change_leaves_the_training_hash_alone(tmp_path):
+    """evaluate.py is hashed apart: editing it changes eval_hash only; editing a training module changes code_hash."""
+    import shutil
+
+    b = _bench()
+    pkg = tmp_path / "atlas"
+    shutil.copytree(b.PACKAGE, pkg)
+    train0, eval0 = b.code_hash(pkg), b.eval_hash(pkg)
+    assert (train0, eval0) == (b.code_hash(), b.eval_hash())
+    with open(pkg / "evaluate.py", "a") as f:
+        f.write("\n# a new metric\n")
+    assert b.code_hash(pkg) == train0 and b.eval_hash(pkg) != eval0
+    with open(pkg / "losses.py", "a") as f:
+        f.write("\n# a new loss\n")
+    assert b.code_hash(pkg) != train0
+
+
 def test_plan_puts_the_first_priority_cells_first():
     b = _bench()
     cells = b.plan(budget_collection=1800, budget_single=600)
@@ -45,8 +62,15 @@ def test_plan_puts_the_first_priority_cells_first():
     assert seeds == [0, 0, 1, 1, 2, 2, 3, 3]
 
 
+def _isolate(b, tmp_path, monkeypatch):
+    """Kept atlases go under tmp_path (the runner stores their paths relative to ROOT)."""
+    monkeypatch.setattr(b, "ROOT", tmp_path)
+    monkeypatch.setattr(b, "ATLASES", tmp_path / "benchmarks" / "cache" / "atlas_cells")
+
+
 def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monkeypatch):
     b = _bench()
+    _isolate(b, tmp_path, monkeypatch)
     calls = []
     monkeypatch.setattr(b, "_child", _fake_child(calls))
     cells = tmp_path / "cells.jsonl"
@@ -89,11 +113,6 @@ def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monk
     cols = [c.strip() for c in row.strip("|").split("|")]
     assert cols[2] == "3" and cols[12] == "0.70 ± 0.00 (n = 1) [0.8]"
     assert "read as the mean squared distance (n = 1): 0.70 → met" in md
-    # a change to the evaluation code alone re-runs nothing
-    monkeypatch.setattr(b, "eval_hash", lambda package=b.PACKAGE, commit=None: "changed")
-    n = len(calls)
-    assert b.main(args + ["--limit", "1", "--seeds", "0"]) == 0
-    assert len(calls) == n
     # a code change makes cells stale: they run again
     real = b.code_hash
     monkeypatch.setattr(b, "code_hash", lambda package=b.PACKAGE, commit=None: real(commit=commit) if commit
@@ -107,6 +126,7 @@ def test_runner_completes_records_that_lack_a_later_metric(tmp_path, monkeypatch
     """A record measured before a metric existed is re-evaluated from its kept atlas (training provenance kept),
     or, without a kept atlas, re-run only with --fill."""
     b = _bench()
+    _isolate(b, tmp_path, monkeypatch)
     calls = []
     monkeypatch.setattr(b, "_child", _fake_child(calls))
     cells = tmp_path / "cells.jsonl"
@@ -120,10 +140,13 @@ def test_runner_completes_records_that_lack_a_later_metric(tmp_path, monkeypatch
     # with --fill the cell is trained again
     assert b.main(args + ["--fill"]) == 0 and len(calls) == 2 and calls[-1]["flag"] == "--one"
     # a kept atlas is re-evaluated instead, and the record keeps its training provenance
-    kept = tmp_path / "kept.atlas.npz"
+    rec = {**b.read_cells(cells)[-1], "train_seconds": 1799.0, "steps": 77}
+    kept = tmp_path / rec["atlas_file"]  # stored relative to ROOT
+    assert not Path(rec["atlas_file"]).is_absolute() and str(kept).startswith(str(b.ATLASES))
+    kept.parent.mkdir(parents=True)
     kept.write_bytes(b"x")
-    rec = {**b.read_cells(cells)[-1], "atlas_file": str(kept), "train_seconds": 1799.0, "steps": 77}
     b.append_cell(cells, rec)
+    assert b.main(args + ["--dry-run"]) == 0 and len(calls) == 2  # a dry run only lists it
     monkeypatch.setattr(b, "_child", lambda spec, flag="--one": calls.append({**spec, "flag": flag}) or {
         **{k: 1.0 for k in b.METRICS}, "floor": {}, "pairs": [], "eval_seconds": 3.0})
     assert b.main(args) == 0
@@ -132,9 +155,16 @@ def test_runner_completes_records_that_lack_a_later_metric(tmp_path, monkeypatch
     new = b.read_cells(cells)[-1]
     assert not b.incomplete(new) and new["correspondence_l2_squared"] == 1.0
     assert (new["train_seconds"], new["steps"], new["commit"]) == (1799.0, 77, rec["commit"])
-    assert new["reevaluated"]["eval_hash"] == b.eval_hash()
+    assert new["reevaluated"]["eval_hash"] == b.eval_hash() and "commit" in new["reevaluated"]
     n = len(calls)
     assert b.main(args) == 0 and len(calls) == n  # complete now: nothing to do
+    # a failed re-evaluation appends nothing (the record stays as it was)
+    b.append_cell(cells, rec)
+    monkeypatch.setattr(b, "_child", lambda spec, flag="--one": calls.append(spec) or {"error": "boom"})
+    before = len(b.read_cells(cells))
+    assert b.main(args) == 0 and len(b.read_cells(cells)) == before
+    # --limit counts the cells run and completed together
+    assert b.main(args + ["--limit", "0"]) == 0 and len(calls) == n + 1
 
 
 def test_a_kept_atlas_evaluates_as_the_trained_one(tmp_path):
@@ -157,8 +187,14 @@ def test_a_kept_atlas_evaluates_as_the_trained_one(tmp_path):
         (tmp_path / f"{name}.txt").write_text("0\n4\n40\n80\n")
     kps = [str(tmp_path / "a.txt"), str(tmp_path / "b.txt")]
     atlas.save(tmp_path / "k.atlas.npz")
-    again = b.evaluate_kept({"atlas": str(tmp_path / "k.atlas.npz"), "keypoints": kps, "seed": 0, "threads": 1,
-                            "points": 150})
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        again = b.evaluate_kept({"atlas": str(tmp_path / "k.atlas.npz"), "keypoints": kps, "seed": 0, "threads": 1,
+                                "points": 150})
+    finally:
+        torch.set_num_threads(threads)
     ev = evaluate_atlas(atlas, keypoints=kps, seed=0, points=150)
     for k in b.METRICS:
         assert (again[k] is None and ev[k] is None) or abs(again[k] - ev[k]) <= 1e-6 * max(1.0, abs(ev[k])), k

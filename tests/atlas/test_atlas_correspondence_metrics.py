@@ -87,9 +87,7 @@ def test_surface_snapped_correspondence_against_a_brute_force_projection(tmp_pat
     # the squared variants (mean ‖q − q_gt‖²) against a loop over the keypoints
     assert ev["correspondence_l2_surface_squared"] == pytest.approx(np.mean(ref_sq), rel=1e-9)
     assert ev["correspondence_l2_squared"] == pytest.approx(np.mean(raw_sq), rel=1e-9)
-    # Jensen: mean of squares ≥ square of the mean (both ×100, so compare in metres)
-    for p in ev["pairs"]:
-        assert p["l2_squared"] / 100 >= (p["l2"] / 100) ** 2 - 1e-12
+    assert [p["l2_squared"] for p in ev["pairs"]] == pytest.approx(raw_sq, rel=1e-9)
 
 
 def test_atlas_ply_reader_refuses_malformed_files(tmp_path):

@@ -27,8 +27,9 @@ distribution P and mapped with φ̃ (points and normals from the Jacobian), and
   (``None`` when the keypoints are not mirror-symmetric).
 * ``correspondence_l2_squared`` and ``correspondence_l2_surface_squared``
   (ours): the mean *squared* distance ‖q − q_gt‖² of the same points. Sec. 4
-  prints the plain distance and calls it "the L2 loss"; in PyTorch's vocabulary
-  that name is the mean squared error, and the paper's printed Eq. 6 / Eq. 13 are
+  prints the plain distance and calls it "the L2 loss", a name also used for the
+  squared error (PyTorch's ``MSELoss`` would further average over the three
+  coordinates: a third of this figure); the paper's printed Eq. 6 / Eq. 13 are
   squared while its table fits plain distances, so its printed formulas do not
   settle which one its correspondence column holds. Both are reported; the
   headline ``correspondence_l2`` stays the printed one.
