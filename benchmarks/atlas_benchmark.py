@@ -541,6 +541,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3])
     ap.add_argument("--collections", nargs="+", default=list(COLLECTIONS))
     ap.add_argument("--only", nargs="+", default=None, metavar="METHOD", help="only cells of these methods")
+    ap.add_argument("--presets", nargs="+", default=None, metavar="PRESET", help="only cells of these presets")
     ap.add_argument("--kinds", nargs="+", default=["collection", "single"], choices=["collection", "single"])
     ap.add_argument("--override", default="{}", help="JSON AtlasConfig overrides for every cell (recorded)")
     ap.add_argument("--threads", type=int, default=1)
@@ -563,7 +564,8 @@ def main(argv=None) -> int:
     h = code_hash()
     todo = [c for c in plan(budget_collection=args.budget_collection, budget_single=args.budget_single,
                             seeds=args.seeds, collections=args.collections)
-            if c["kind"] in args.kinds and (args.only is None or c["method"] in args.only)]
+            if c["kind"] in args.kinds and (args.only is None or c["method"] in args.only)
+            and (args.presets is None or c["preset"] in args.presets)]
     overrides = json.loads(args.override)
     stop_at = _deadline(args.deadline)
     ran = 0
