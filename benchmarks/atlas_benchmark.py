@@ -180,6 +180,10 @@ def machine() -> dict:
     return {"cpu": cpu, "cores": os.cpu_count(), "torch": tv, "python": platform.python_version()}
 
 
+def _utc_now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
 def git_commit() -> Optional[str]:
     try:
         out = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True)
@@ -273,13 +277,14 @@ def reevaluate_cell(rec: dict, *, data: Path, threads: int) -> dict:
     """
     kps = ([str(data / f"{rec['target']}_{k}.vts") for k in range(1, 5)] if rec["kind"] == "collection" else None)
     spec = {"atlas": str(ROOT / rec["atlas_file"]), "keypoints": kps, "seed": rec["seed"], "threads": threads}
-    started = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    started = _utc_now()
     load = list(os.getloadavg())
     got = _child(spec, flag="--evaluate")
     if "error" in got:
         return got
-    return {**rec, **got, "eval_hash": eval_hash(),
-            "reevaluated": {"utc": started, "commit": git_commit(), "eval_hash": eval_hash(), "load_before": load,
+    eh = eval_hash()
+    return {**rec, **got, "eval_hash": eh,
+            "reevaluated": {"utc": started, "commit": git_commit(), "eval_hash": eh, "load_before": load,
                             "load_after": list(os.getloadavg()), "previous_eval_hash": rec.get("eval_hash"),
                             "previous": rec.get("reevaluated")}}
 
@@ -305,7 +310,7 @@ def run_cell(cell: dict, *, data: Path, threads: int, overrides: dict) -> dict:
         kps = [str(f.with_suffix(".vts")) for f in files]
     else:
         files, kps = [data / f"{cell['target']}.obj"], None
-    started = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    started = _utc_now()
     spec = {"shapes": [str(f) for f in files], "keypoints": kps, "method": cell["method"], "preset": cell["preset"],
             "seed": cell["seed"], "budget": cell["budget"], "threads": threads, "overrides": overrides,
             "save": str(atlas_path(cell, started))}
@@ -495,13 +500,13 @@ def _complete(todo: list[dict], args, h: str, stop_at: Optional[float], table: P
     Returns how many cells were re-evaluated or re-run (or would be, with ``--dry-run``).
     """
     n = 0
+    latest = {r["key"]: r for r in _latest(read_cells(args.cells), h)}
     for fill in (False, True):
         if fill and not args.fill:
             break
         for c in todo:
             if limit is not None and n >= limit:
                 return n
-            latest = {r["key"]: r for r in _latest(read_cells(args.cells), h)}
             rec = latest.get(cell_key(c))
             if rec is None or record_hash(rec) != h or not incomplete(rec):
                 continue
@@ -524,6 +529,8 @@ def _complete(todo: list[dict], args, h: str, stop_at: Optional[float], table: P
                 print(f"  failed: {new['error']} (the record stays as it was)", flush=True)
                 continue
             append_cell(args.cells, new)
+            if "error" not in new:
+                latest[new["key"]] = new
             n += 1
             table.write_text(render(read_cells(args.cells), current_hash=h))
     return n

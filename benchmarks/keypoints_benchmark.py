@@ -53,9 +53,9 @@ def one(name: str) -> dict:
         per.append({"shape": s, "keypoints": len(P), "residual": round(pl["residual"], 4),
                     "symmetric": bool(pl["symmetric"]), "normal_to_x_deg": round(angle, 1),
                     "sided": int((keypoint_sides(P, pl) != 0).sum())})
-    ordered = [(i, j) for i in range(len(kps)) for j in range(len(kps)) if i != j]
-    pairs = [UNITS * float(np.linalg.norm(kps[i] - kps[j], axis=1).mean()) for i, j in ordered]
-    squared = [UNITS * float((np.linalg.norm(kps[i] - kps[j], axis=1) ** 2).mean()) for i, j in ordered]
+    dists = [np.linalg.norm(kps[i] - kps[j], axis=1) for i in range(len(kps)) for j in range(len(kps)) if i != j]
+    pairs = [UNITS * float(d.mean()) for d in dists]
+    squared = [UNITS * float((d ** 2).mean()) for d in dists]
     return {"collection": name, "shapes": per, "identity_correspondence_l2": float(np.mean(pairs)),
             "identity_pairs_min_max": [min(pairs), max(pairs)],
             "identity_correspondence_l2_squared": float(np.mean(squared))}

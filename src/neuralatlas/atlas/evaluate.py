@@ -265,10 +265,8 @@ def evaluate_atlas(atlas, *, points: int = 2000, keypoints: Optional[Sequence[st
                 pairs.append(rec)
         doc["pairs"] = pairs
         if pairs:
-            doc["correspondence_l2"] = float(np.mean([p["l2"] for p in pairs]))
-            for key, pk in (("correspondence_l2_surface", "l2_surface"), ("correspondence_l2_squared", "l2_squared"),
-                            ("correspondence_l2_surface_squared", "l2_surface_squared")):
-                doc[key] = float(np.mean([p[pk] for p in pairs]))
+            for pk in ("l2", "l2_surface", "l2_squared", "l2_surface_squared"):
+                doc["correspondence_" + pk] = float(np.mean([p[pk] for p in pairs]))
             if symmetric:
                 doc["lr_swap_fraction"] = float(sum(p["swapped"] for p in pairs)
                                                 / max(sum(p["sided"] for p in pairs), 1))
