@@ -71,7 +71,9 @@ PAPER = {
 PAPER_KEYS = ("chamfer", "emd", "normal_chamfer", "normal_emd", "correspondence_l2")
 METRICS = ("chamfer_squared", "emd_squared", "chamfer", "emd", "normal_chamfer", "normal_emd",
            "correspondence_l2", "correspondence_l2_surface", "lr_swap_fraction",
-           "correspondence_l2_squared", "correspondence_l2_surface_squared")
+           "correspondence_l2_squared", "correspondence_l2_surface_squared",
+           "chamfer_uniform", "emd_uniform", "chamfer_squared_uniform", "emd_squared_uniform",
+           "normal_chamfer_uniform", "normal_emd_uniform")
 #: where each cell's trained atlas is kept (git-ignored; not needed to render the table)
 ATLASES = ROOT / "benchmarks" / "cache" / "atlas_cells"
 COLLECTIONS = ("teddy", "ant")
@@ -377,7 +379,11 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
              "`L/R` = fraction of keypoints sent to the wrong side of the symmetry plane (docs/atlas.md); "
              "`corr.²` = the mean *squared* distance of the same points (ours: Sec. 4 prints the plain distance but "
              "calls it the L2 loss, a name also used for the squared error; the paper's figure is set beside both "
-             "readings, and a column measured only on later cells shows its own count). The floor "
+             "readings, and a column measured only on later cells shows its own count). **Ch. unif.** and **EMD unif.** "
+             "(ours) are Ch. and EMD on reconstructed points that are uniform in area on the reconstructed surface "
+             "(20 × 2000 points drawn through P, resampled by their estimated surface density; docs/atlas.md): "
+             "through P the points' density is P's over φ's area element, and EMD charges a non-uniform density "
+             "however well the surface fits, so these columns tell the fit from the density. The floor "
              "row is two independent samples of the input surface: differences below it are not resolved. "
              "Every method of a table has the same training budget (wall-clock, stated in its heading); "
              "evaluation runs outside it. Single-shape rows are on SHREC shapes, so the paper's single-shape "
@@ -396,7 +402,8 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
                   f"load average (1 min) {min(loads):.1f}-{max(loads):.1f} over these cells; torch threads "
                   f"{threads}; {', '.join(cpus)}" if loads else "", ""]
         paper = kind == "collection"
-        head = ["row", "preset", "n", "Eq. 6 Ch.", "Eq. 13 EMD", "Ch.", "EMD", "normal Ch.", "normal EMD"]
+        head = ["row", "preset", "n", "Eq. 6 Ch.", "Eq. 13 EMD", "Ch.", "EMD", "Ch. unif.", "EMD unif.",
+                "normal Ch.", "normal EMD"]
         if kind == "collection":
             head += ["corr.", "corr. surf.", "L/R", "corr.²"]
         head += ["steps", "train s", "stale"]
@@ -419,7 +426,8 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
                 return txt
 
             vals = [f"{p[0]} `{method}`", preset, str(len(rs)), cell("chamfer_squared"), cell("emd_squared"),
-                    cell("chamfer"), cell("emd"), cell("normal_chamfer"), cell("normal_emd")]
+                    cell("chamfer"), cell("emd"), cell("chamfer_uniform", paper_key="chamfer"),
+                    cell("emd_uniform", paper_key="emd"), cell("normal_chamfer"), cell("normal_emd")]
             if kind == "collection":
                 vals += [cell("correspondence_l2"), cell("correspondence_l2_surface"), cell("lr_swap_fraction"),
                          cell("correspondence_l2_squared", paper_key="correspondence_l2")]
@@ -432,7 +440,8 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
                                                                              "normal_emd")}
         vals = ["floor (two samples of the input)", "", str(len(sel))] + [_fmt(fl[k]) for k in
                                                                           ("chamfer_squared", "emd_squared", "chamfer",
-                                                                           "emd", "normal_chamfer", "normal_emd")]
+                                                                           "emd", "chamfer", "emd", "normal_chamfer",
+                                                                           "normal_emd")]
         vals += ["–"] * (4 if kind == "collection" else 0) + ["", "", ""]
         lines += ["| " + " | ".join(vals) + " |", ""]
         if kind == "collection":
@@ -456,11 +465,14 @@ def targets(sel: list[dict], floor: dict) -> list[str]:
             out.append(f"- `full`/{preset}: correspondence {c[0]:.2f} → "
                        + ("met" if c[0] <= 2.6 else f"missed by {c[0] - 2.6:.2f}"))
         for k, paper in (("chamfer", 2.3), ("emd", 5.9)):
-            s, f = _stats([r.get(k) for r in rs]), floor.get(k)
-            if s and f:
-                lim = paper + 0.1 * abs(paper - f[0])
-                out.append(f"- `full`/{preset}: {k} {s[0]:.2f} (limit {lim:.2f}) → "
-                           + ("met" if s[0] <= lim else f"missed by {s[0] - lim:.2f}"))
+            f = floor.get(k)
+            for key, how in ((k, ""), (f"{k}_uniform", ", on area-uniform samples (ours)")):
+                s = _stats([r.get(key) for r in rs])
+                if s and f:
+                    lim = paper + 0.1 * abs(paper - f[0])
+                    n_of = f" (n = {s[2]})" if s[2] < len(rs) else ""
+                    out.append(f"- `full`/{preset}{how}: {k} {s[0]:.2f}{n_of} (limit {lim:.2f}) → "
+                               + ("met" if s[0] <= lim else f"missed by {s[0] - lim:.2f}"))
         an = _stats([r.get("correspondence_l2") for r in best.get(("atlasnet-1", "fast"), [])])
         if c and an:
             out.append(f"- `full`/{preset} vs `atlasnet-1`: {c[0]:.2f} vs {an[0]:.2f} → "

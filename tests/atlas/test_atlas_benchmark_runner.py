@@ -111,8 +111,19 @@ def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monk
     md = b.render(b.read_cells(cells), current_hash=b.code_hash())
     row = next(line for line in md.splitlines() if "`full` | fast-warm" in line)
     cols = [c.strip() for c in row.strip("|").split("|")]
-    assert cols[2] == "3" and cols[12] == "0.70 ± 0.00 (n = 1) [0.8]"
+    assert cols[2] == "3" and cols[14] == "0.70 ± 0.00 (n = 1) [0.8]"
     assert "read as the mean squared distance (n = 1): 0.70 → met" in md
+    # the area-uniform EMD has its own column and target line (the same limit as the plain EMD)
+    with open(cells, "a") as f:
+        f.write(json.dumps({**recs[0], "key": recs[0]["key"].replace("seed0", "seed3"), "seed": 3,
+                            "emd_uniform": 5.5}) + "\n")
+    md = b.render(b.read_cells(cells), current_hash=b.code_hash())
+    head = next(line for line in md.splitlines() if line.startswith("| row"))
+    row = next(line for line in md.splitlines() if "`full` | fast-warm" in line)
+    hcols = [c.strip() for c in head.strip("|").split("|")]
+    cols = [c.strip() for c in row.strip("|").split("|")]
+    assert cols[hcols.index("EMD unif.")] == "5.50 ± 0.00 (n = 1) [5.9]"
+    assert "`full`/fast-warm, on area-uniform samples (ours): emd 5.50 (n = 1) (limit" in md
     # a code change makes cells stale: they run again
     real = b.code_hash
     monkeypatch.setattr(b, "code_hash", lambda package=b.PACKAGE, commit=None: real(commit=commit) if commit

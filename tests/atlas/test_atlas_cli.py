@@ -25,7 +25,7 @@ def test_atlas_and_atlas_eval_json(tmp_path, capsys):
                "--points", "300", "--json"])
     assert rc == 0
     ev = json.loads(capsys.readouterr().out)
-    for k in ("chamfer", "emd", "normal_chamfer", "normal_emd", "correspondence_l2"):
+    for k in ("chamfer", "emd", "normal_chamfer", "normal_emd", "correspondence_l2", "emd_uniform", "chamfer_uniform"):
         assert isinstance(ev[k], float) and np.isfinite(ev[k])
     assert [r["shape"] for r in ev["per_shape"]] == ["a", "b"] and len(ev["pairs"]) == 2
     # transfer through the atlas (q = φ_b(ψ_a(p))), shapes by index or name, same JSON as maps

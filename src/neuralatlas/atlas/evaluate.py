@@ -34,6 +34,15 @@ distribution P and mapped with φ̃ (points and normals from the Jacobian), and
   settle which one its correspondence column holds. Both are reported; the
   headline ``correspondence_l2`` stays the printed one.
 
+* ``*_uniform`` (ours: ``chamfer_uniform``, ``emd_uniform``, their ``_squared``
+  variants and the normal metrics): the same metrics on M' reconstructed points
+  that are uniform in area on the reconstructed surface (:func:`sample_uniform`:
+  20 M' points drawn through P, resampled by their estimated surface density).
+  Through P, the points' density on the surface is P's density over φ̃'s area
+  element, and EMD pairs every input point with one reconstructed point, so a
+  non-uniform density raises EMD however well the surface fits; these keys
+  tell the fit of the surface from the density of its samples.
+
 ``floor`` holds the same metrics between two independent 2000-point samples
 of the input surface: no reconstruction can beat it on average. The headline
 keys use the variant whose floor is consistent with the paper's table: on the
@@ -55,7 +64,7 @@ import numpy as np
 
 from ..io.keypoints import KeypointError, read_keypoints
 
-__all__ = ["PAPER_SHREC", "HEADLINE", "point_set_metrics", "emd_assignment", "evaluate_atlas",
+__all__ = ["PAPER_SHREC", "HEADLINE", "point_set_metrics", "emd_assignment", "evaluate_atlas", "sample_uniform",
            "read_atlas_keypoints", "UNITS", "symmetry_plane", "keypoint_sides", "side_swaps", "snap_to_surface"]
 
 UNITS = 100.0  # values are reported ×10⁻², i.e. multiplied by 100
@@ -205,11 +214,33 @@ def snap_to_surface(shape, Q: np.ndarray) -> np.ndarray:
     return shape.points[cKDTree(shape.points).query(Q)[1]]
 
 
+def sample_uniform(atlas, i: int, n: int, *, seed: int = 0, oversample: int = 20, k: int = 16
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` reconstructed points of shape i, uniform in area on the reconstructed surface.
+
+    Draws ``oversample · n`` points through the learned distribution P (as
+    :meth:`SurfaceAtlas.sample`) and keeps ``n`` of them with probability inverse to their
+    estimated surface density (:func:`neuralatlas.geometry.sampling.uniform_subsample`, k-th
+    neighbour distances). Returns ``(points (n, 3), unit normals (n, 3))``, normalised coordinates.
+    """
+    from ..geometry.sampling import uniform_subsample
+
+    _, _, X, N = atlas.sample(i, oversample * n, seed=seed)
+    keep = uniform_subsample(X, n, k=k, seed=seed)
+    return X[keep], N[keep]
+
+
+#: the metrics also computed on area-uniform reconstructed samples (keys ``{name}_uniform``)
+UNIFORM_KEYS = ("chamfer", "chamfer_squared", "normal_chamfer", "emd", "emd_squared", "normal_emd")
+
+
 def evaluate_atlas(atlas, *, points: int = 2000, keypoints: Optional[Sequence[str | Path]] = None,
-                   seed: int = 0, emd: bool = True, device: Optional[str] = None) -> dict:
+                   seed: int = 0, emd: bool = True, uniform: bool = True, device: Optional[str] = None) -> dict:
     """Table 1 metrics of an atlas (means over shapes / ordered pairs, ×10⁻²) and ``per_shape`` rows.
 
-    ``device``: where the networks run (``"cpu"``, ``"cuda"``, ``"auto"``; the atlas is moved there).
+    ``uniform``: also the ``*_uniform`` metrics, on area-uniform reconstructed points
+    (:func:`sample_uniform`; about twice the evaluation time). ``device``: where the networks
+    run (``"cpu"``, ``"cuda"``, ``"auto"``; the atlas is moved there).
     """
     if device is not None:
         atlas.to(device)
@@ -223,12 +254,18 @@ def evaluate_atlas(atlas, *, points: int = 2000, keypoints: Optional[Sequence[st
         fl = point_set_metrics(Y2, NY2, Y, NY, alpha=PAPER_ALPHA, emd=emd)
         row = {"shape": sh.name, **{k: v if "unit" in k else UNITS * v for k, v in m.items()}}
         row["floor"] = {k: UNITS * v for k, v in fl.items() if "unit" not in k}
+        if uniform:
+            XU, NXU = sample_uniform(atlas, i, points, seed=seed + 1000 * i + 500)
+            mu = point_set_metrics(XU, NXU, Y, NY, alpha=PAPER_ALPHA, emd=emd)
+            row.update({f"{k}_uniform": UNITS * mu[k] for k in UNIFORM_KEYS if k in mu})
         per_shape.append(row)
     doc = {"units": "x1e-2 (values multiplied by 100)", "points": points, "headline_variant": HEADLINE,
            "per_shape": per_shape}
     keys = ["chamfer", "chamfer_squared", "chamfer_sqrt", "normal_chamfer"]
     if emd:
         keys += ["emd", "emd_squared", "emd_sqrt", "normal_emd"]
+    if uniform:
+        keys += [f"{k}_uniform" for k in UNIFORM_KEYS if f"{k}_uniform" in per_shape[0]]
     for k in keys:
         doc[k] = float(np.mean([r[k] for r in per_shape]))
     doc.setdefault("emd", None)

@@ -163,6 +163,8 @@ def cmd_atlas_eval(args: argparse.Namespace) -> int:
     if doc.get("correspondence_l2_squared") is not None:
         print(f"  {'correspondence_l2_squared':26s} {doc['correspondence_l2_squared']:8.3f}   (mean squared distance)")
     print(f"  {'chamfer_squared':26s} {doc['chamfer_squared']:8.3f}   (Eq. 6)")
+    if doc.get("emd_uniform") is not None:
+        print(f"  {'emd_uniform':26s} {doc['emd_uniform']:8.3f}   (EMD of area-uniform reconstructed samples)")
     for r in doc["per_shape"]:
         print(f"  {r['shape']:26s} chamfer {r['chamfer']:.3f}  emd {r.get('emd', float('nan')):.3f}  "
               f"floor chamfer {r['floor']['chamfer']:.3f}")

@@ -16,7 +16,7 @@ from .clean import triangle_areas
 from .distortion import uv_signed_areas
 
 __all__ = ["SurfaceSamples", "sample_domain", "sample_surface", "face_normals", "locate_uv", "UVLocator", "AreaSampler", "uv_of_points",
-           "evaluate"]
+           "evaluate", "uniform_subsample"]
 
 
 @dataclass
@@ -137,6 +137,35 @@ class UVLocator:
             bary = np.clip(bary, 0.0, 1.0)   # rounding at the closest point's edge
             bary /= bary.sum(axis=1, keepdims=True)
         return faces, bary
+
+
+def uniform_subsample(X: np.ndarray, n: int, *, k: int = 16, seed: int | None = None) -> np.ndarray:
+    """Indices (n,) of ``n`` distinct points of ``X`` (#X by 3) that are uniform in area on the surface they sample.
+
+    ``X`` are samples of a surface drawn with any smooth density ρ (points pushed through a
+    learned map, say). Its density at x_i is estimated from the distance r_k(x_i) to the k-th
+    nearest other sample, ρ̂(x_i) = k / (#X π r_k²) (a surface is locally a plane), and the
+    subsample draws without replacement with probability ∝ 1 / ρ̂(x_i) ∝ r_k(x_i)²: the
+    sampling-importance-resampling of a uniform density. It needs no parameterisation, so it
+    holds where a map folds onto itself (there ρ counts every layer). Draw #X ≥ 10 n: the
+    closer #X is to n, the more the draw without replacement flattens the weights back
+    towards ρ. Samples that coincide (r_k = 0) are never drawn unless nothing else is left.
+    """
+    from scipy.spatial import cKDTree
+
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != 3:
+        raise ValueError(f"X must be #X by 3 (got {X.shape})")
+    if not 1 <= n <= len(X):
+        raise ValueError(f"need 1 ≤ n ≤ #X = {len(X)} (got n={n})")
+    if not 1 <= k < len(X):
+        raise ValueError(f"need 1 ≤ k < #X = {len(X)} (got k={k})")
+    rk = cKDTree(X).query(X, k=k + 1)[0][:, -1]
+    w = rk ** 2
+    positive = int((w > 0).sum())
+    if positive < n:  # too many coincident samples: the rest uniformly among them
+        w = w + (w.max() if positive else 1.0) * 1e-12
+    return np.random.default_rng(seed).choice(len(X), n, replace=False, p=w / w.sum())
 
 
 def locate_uv(F: np.ndarray, UV: np.ndarray, uv: np.ndarray, *, snap: bool = False) -> tuple[np.ndarray, np.ndarray]:
