@@ -98,6 +98,41 @@ def make_loss(lam: float, shared_x: bool):
     return atlas_loss
 
 
+def run_probe(collection: str, *, loss, budget: float, preset: str = "fast", method: str = "full", seed: int = 0,
+              threads: int = 1, out: Path, extra: dict) -> dict:
+    """Train one collection cell with ``loss`` swapped for ``neuralatlas.atlas.train.atlas_loss`` (in this
+    process only), evaluate it as the table's cells are, append the record (``extra`` + provenance) to ``out``."""
+    import torch
+
+    torch.set_num_threads(threads)
+    import neuralatlas.atlas.train as train
+    from neuralatlas.atlas import atlas_config, evaluate_atlas, fit_atlas, read_shape
+
+    train.atlas_loss = loss
+    files = [DATA / "shrec07" / f"{collection}_{k}.obj" for k in range(1, 5)]
+    rec = {"collection": collection, "method": method, "preset": preset, "seed": seed, "budget": budget, **extra,
+           "commit": git_commit(), "machine": {**machine(), "threads": threads},
+           "started_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+           "load_before": list(os.getloadavg())}
+    shapes = [read_shape(str(f)) for f in files]
+    cfg = atlas_config(preset, method, budget_s=budget)
+    t0 = time.perf_counter()
+    atlas = fit_atlas(shapes, cfg, seed=seed)
+    rec["train_seconds"] = round(time.perf_counter() - t0, 1)
+    t1 = time.perf_counter()
+    ev = evaluate_atlas(atlas, keypoints=[str(f.with_suffix(".vts")) for f in files], seed=seed)
+    rec.update({k: ev.get(k) for k in METRICS})
+    rec.update({"floor": ev["floor"], "eval_seconds": round(time.perf_counter() - t1, 1), "steps": atlas.train["steps"],
+                "seconds_per_step": atlas.train["seconds_per_step"], "pairs": ev.get("pairs"),
+                "last_terms": atlas.history[-1] if atlas.history else None,
+                "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
+                "load_after": list(os.getloadavg())})
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "a") as f:
+        f.write(json.dumps(rec) + "\n")
+    return rec
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("collection", choices=["teddy", "ant"])
@@ -110,34 +145,9 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", type=Path, default=HERE / "results" / "atlas_metric_probe.jsonl")
     a = ap.parse_args(argv)
-    import torch
-
-    torch.set_num_threads(a.threads)
-    import neuralatlas.atlas.train as train
-    from neuralatlas.atlas import atlas_config, evaluate_atlas, fit_atlas, read_shape
-
-    train.atlas_loss = make_loss(a.lam, a.shared_x)
-    files = [DATA / "shrec07" / f"{a.collection}_{k}.obj" for k in range(1, 5)]
-    rec = {"collection": a.collection, "method": a.method, "preset": a.preset, "seed": a.seed, "budget": a.budget,
-           "lam_metric": a.lam, "shared_x": a.shared_x, "commit": git_commit(), "machine": {**machine(), "threads": a.threads},
-           "started_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-           "load_before": list(os.getloadavg())}
-    shapes = [read_shape(str(f)) for f in files]
-    cfg = atlas_config(a.preset, a.method, budget_s=a.budget)
-    t0 = time.perf_counter()
-    atlas = fit_atlas(shapes, cfg, seed=a.seed)
-    rec["train_seconds"] = round(time.perf_counter() - t0, 1)
-    t1 = time.perf_counter()
-    ev = evaluate_atlas(atlas, keypoints=[str(f.with_suffix(".vts")) for f in files], seed=a.seed)
-    rec.update({k: ev.get(k) for k in METRICS})
-    rec.update({"floor": ev["floor"], "eval_seconds": round(time.perf_counter() - t1, 1), "steps": atlas.train["steps"],
-                "seconds_per_step": atlas.train["seconds_per_step"], "pairs": ev.get("pairs"),
-                "last_terms": atlas.history[-1] if atlas.history else None,
-                "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
-                "load_after": list(os.getloadavg())})
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    with open(a.out, "a") as f:
-        f.write(json.dumps(rec) + "\n")
+    rec = run_probe(a.collection, loss=make_loss(a.lam, a.shared_x), budget=a.budget, preset=a.preset,
+                    method=a.method, seed=a.seed, threads=a.threads, out=a.out,
+                    extra={"lam_metric": a.lam, "shared_x": a.shared_x})
     print(json.dumps({k: rec[k] for k in ("collection", "lam_metric", "shared_x", "steps", "correspondence_l2",
                                            "correspondence_l2_surface", "chamfer", "emd", "lr_swap_fraction")}))
     return 0
