@@ -64,6 +64,8 @@ def make_loss(lam: float):
                 ld = ld + density_variance(J, logp)
             total = total + lam * ld
             terms["density"] = float(ld.detach())
+        elif lam > 0:
+            raise ValueError("the density term needs a Gaussian domain with one patch")
         return total, terms
 
     return atlas_loss

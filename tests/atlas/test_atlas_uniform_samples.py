@@ -48,4 +48,8 @@ def test_uniform_keys_leave_the_paper_protocol_unchanged(tiny_atlas):
     for k in UNIFORM_KEYS:
         assert with_u[f"{k}_uniform"] == pytest.approx(np.mean([r[f"{k}_uniform"] for r in with_u["per_shape"]]))
         assert with_u[f"{k}_uniform"] > 0
-    assert "emd_uniform" not in evaluate_atlas(tiny_atlas, points=150, emd=False)
+    no_emd = evaluate_atlas(tiny_atlas, points=150, emd=False)
+    assert no_emd["emd_uniform"] is None and no_emd["normal_emd_uniform"] is None and no_emd["emd"] is None
+    assert np.isfinite(no_emd["chamfer_uniform"]) and no_emd["chamfer_uniform"] > 0
+    with pytest.raises(ValueError, match="oversample"):
+        sample_uniform(tiny_atlas, 0, 10, oversample=1)

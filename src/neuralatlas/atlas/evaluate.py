@@ -225,6 +225,8 @@ def sample_uniform(atlas, i: int, n: int, *, seed: int = 0, oversample: int = 20
     """
     from ..geometry.sampling import uniform_subsample
 
+    if oversample < 2:
+        raise ValueError(f"oversample must be ≥ 2 (10 or more keeps the draw close to uniform; got {oversample})")
     _, _, X, N = atlas.sample(i, oversample * n, seed=seed)
     keep = uniform_subsample(X, n, k=k, seed=seed)
     return X[keep], N[keep]
@@ -270,6 +272,9 @@ def evaluate_atlas(atlas, *, points: int = 2000, keypoints: Optional[Sequence[st
         doc[k] = float(np.mean([r[k] for r in per_shape]))
     doc.setdefault("emd", None)
     doc.setdefault("normal_emd", None)
+    if uniform:
+        for k in ("emd_uniform", "emd_squared_uniform", "normal_emd_uniform"):
+            doc.setdefault(k, None)
     doc["floor"] = {k: float(np.mean([r["floor"][k] for r in per_shape])) for k in per_shape[0]["floor"]}
     doc["correspondence_l2"] = None
     doc["correspondence_l2_surface"] = None
