@@ -20,7 +20,6 @@ here changes the atlas package, so the table's cells are not made stale. Records
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -28,7 +27,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from benchmarks.atlas_metric_probe import run_probe  # noqa: E402
+from benchmarks.atlas_metric_probe import probe_cell, probe_parser  # noqa: E402
 
 
 def log_density(dom, x):
@@ -72,18 +71,8 @@ def make_loss(lam: float):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("collection", choices=["teddy", "ant"])
-    ap.add_argument("--budget", type=float, default=1800.0)
-    ap.add_argument("--lam", type=float, default=0.1)
-    ap.add_argument("--preset", default="fast")
-    ap.add_argument("--method", default="full")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--out", type=Path, default=HERE / "results" / "atlas_density_probe.jsonl")
-    a = ap.parse_args(argv)
-    rec = run_probe(a.collection, loss=make_loss(a.lam), budget=a.budget, preset=a.preset, method=a.method,
-                    seed=a.seed, threads=a.threads, out=a.out, extra={"lam_density": a.lam})
+    a = probe_parser(__doc__, budget=1800.0, lam=0.1, out=HERE / "results" / "atlas_density_probe.jsonl").parse_args(argv)
+    rec = probe_cell(a, make_loss(a.lam), {"lam_density": a.lam})
     print(json.dumps({k: rec.get(k) for k in ("collection", "lam_density", "steps", "correspondence_l2",
                                                "correspondence_l2_squared", "chamfer", "emd", "emd_uniform")}))
     return 0

@@ -133,21 +133,31 @@ def run_probe(collection: str, *, loss, budget: float, preset: str = "fast", met
     return rec
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def probe_parser(doc: str, *, budget: float, lam: float, out: Path) -> argparse.ArgumentParser:
+    """The options every probe shares (collection, budget, λ, preset, method, seed, threads, output)."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     ap.add_argument("collection", choices=["teddy", "ant"])
-    ap.add_argument("--budget", type=float, default=300.0)
-    ap.add_argument("--lam", type=float, default=1e-3)
-    ap.add_argument("--no-shared-x", dest="shared_x", action="store_false")
+    ap.add_argument("--budget", type=float, default=budget)
+    ap.add_argument("--lam", type=float, default=lam)
     ap.add_argument("--preset", default="fast")
     ap.add_argument("--method", default="full")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--out", type=Path, default=HERE / "results" / "atlas_metric_probe.jsonl")
+    ap.add_argument("--out", type=Path, default=out)
+    return ap
+
+
+def probe_cell(a: argparse.Namespace, loss, extra: dict) -> dict:
+    """:func:`run_probe` with the options of :func:`probe_parser`."""
+    return run_probe(a.collection, loss=loss, budget=a.budget, preset=a.preset, method=a.method, seed=a.seed,
+                     threads=a.threads, out=a.out, extra=extra)
+
+
+def main(argv=None) -> int:
+    ap = probe_parser(__doc__, budget=300.0, lam=1e-3, out=HERE / "results" / "atlas_metric_probe.jsonl")
+    ap.add_argument("--no-shared-x", dest="shared_x", action="store_false")
     a = ap.parse_args(argv)
-    rec = run_probe(a.collection, loss=make_loss(a.lam, a.shared_x), budget=a.budget, preset=a.preset,
-                    method=a.method, seed=a.seed, threads=a.threads, out=a.out,
-                    extra={"lam_metric": a.lam, "shared_x": a.shared_x})
+    rec = probe_cell(a, make_loss(a.lam, a.shared_x), {"lam_metric": a.lam, "shared_x": a.shared_x})
     print(json.dumps({k: rec[k] for k in ("collection", "lam_metric", "shared_x", "steps", "correspondence_l2",
                                            "correspondence_l2_surface", "chamfer", "emd", "lr_swap_fraction")}))
     return 0
