@@ -30,6 +30,7 @@ import resource
 import sys
 import time
 from pathlib import Path
+from typing import Optional
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
@@ -99,26 +100,37 @@ def make_loss(lam: float, shared_x: bool):
 
 
 def run_probe(collection: str, *, loss, budget: float, preset: str = "fast", method: str = "full", seed: int = 0,
-              threads: int = 1, out: Path, extra: dict) -> dict:
+              threads: int = 1, out: Path, extra: dict, overrides: Optional[dict] = None,
+              save: Optional[Path] = None, after=None) -> dict:
     """Train one collection cell with ``loss`` swapped for ``neuralatlas.atlas.train.atlas_loss`` (in this
-    process only), evaluate it as the table's cells are, append the record (``extra`` + provenance) to ``out``."""
+    process only; None keeps the package's loss), evaluate it as the table's cells are, append the record
+    (``extra`` + provenance) to ``out``.
+
+    ``overrides``: AtlasConfig fields set on top of the preset (recorded); ``save``: where to keep the
+    atlas; ``after(atlas) -> dict``: extra measurements added to the record (outside the clock)."""
     import torch
 
     torch.set_num_threads(threads)
     import neuralatlas.atlas.train as train
     from neuralatlas.atlas import atlas_config, evaluate_atlas, fit_atlas, read_shape
 
-    train.atlas_loss = loss
+    if loss is not None:
+        train.atlas_loss = loss
     files = [DATA / "shrec07" / f"{collection}_{k}.obj" for k in range(1, 5)]
     rec = {"collection": collection, "method": method, "preset": preset, "seed": seed, "budget": budget, **extra,
            "commit": git_commit(), "machine": {**machine(), "threads": threads},
            "started_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
            "load_before": list(os.getloadavg())}
     shapes = [read_shape(str(f)) for f in files]
-    cfg = atlas_config(preset, method, budget_s=budget)
+    cfg = atlas_config(preset, method, budget_s=budget, **(overrides or {}))
     t0 = time.perf_counter()
     atlas = fit_atlas(shapes, cfg, seed=seed)
     rec["train_seconds"] = round(time.perf_counter() - t0, 1)
+    if overrides:
+        rec["overrides"] = dict(overrides)
+    if save is not None:
+        save.parent.mkdir(parents=True, exist_ok=True)
+        rec["atlas_file"] = str(atlas.save(save))
     t1 = time.perf_counter()
     ev = evaluate_atlas(atlas, keypoints=[str(f.with_suffix(".vts")) for f in files], seed=seed)
     rec.update({k: ev.get(k) for k in METRICS})
@@ -127,6 +139,9 @@ def run_probe(collection: str, *, loss, budget: float, preset: str = "fast", met
                 "last_terms": atlas.history[-1] if atlas.history else None,
                 "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
                 "load_after": list(os.getloadavg())})
+    if after is not None:
+        rec.update(after(atlas))
+        rec["load_after"] = list(os.getloadavg())
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(out, "a") as f:
         f.write(json.dumps(rec) + "\n")
