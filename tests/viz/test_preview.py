@@ -108,17 +108,17 @@ def test_hidden_seam_is_shown_by_the_seam_view(tmp_path):
 
 
 def test_z_up_shapes_are_shown_upright():
-    from neuralatlas.viz.preview import _cameras
+    from neuralatlas.viz.cameras import preview_cameras
 
     # A tall cone standing on a flat -Z base (like a scanned bust) is Z-up; an
     # ellipsoid as long along Z, without any base, stays Y-up (like an animal).
     cone = trimesh.creation.cone(radius=0.5, height=2.0, sections=48)
     V, F = np.asarray(cone.vertices, dtype=np.float64), np.asarray(cone.faces, dtype=np.int64)
-    (_, eye, focal, up), _ = _cameras(V, F, np.zeros((0, 2), np.int64), 1.0)
+    (_, eye, focal, up), _ = preview_cameras(V, F, np.zeros((0, 2), np.int64), 1.0)
     assert up[2] > 0.9 and eye[1] < focal[1]  # Z up, seen from the -Y (front) side
     ball = trimesh.creation.icosphere(subdivisions=2)
     V = np.asarray(ball.vertices) * np.array([0.5, 0.7, 1.0])
-    (_, eye, focal, up), _ = _cameras(V, np.asarray(ball.faces), np.zeros((0, 2), np.int64), 1.0)
+    (_, eye, focal, up), _ = preview_cameras(V, np.asarray(ball.faces), np.zeros((0, 2), np.int64), 1.0)
     assert up[1] > 0.9 and eye[1] > focal[1]  # Y up, seen from above
 
 

@@ -116,9 +116,9 @@ def _sample_texture(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
 def _frame_camera(pl, V: np.ndarray, F: np.ndarray) -> None:
     """The raised 3/4 front view of the PNG previews (Y up unless the shape is clearly Z up)."""
     try:
-        from .preview import _cameras
+        from .cameras import preview_cameras
 
-        _, position, focal, up = _cameras(V, F, np.zeros((0, 2), dtype=np.int64), 640 / 480)[0]
+        _, position, focal, up = preview_cameras(V, F, np.zeros((0, 2), dtype=np.int64), 640 / 480)[0]
         cam = pl.camera
         cam.focal_point, cam.position, cam.up = tuple(focal), tuple(position), tuple(up)
         pl.reset_camera()  # keeps the direction, fits the bounding sphere (the page's aspect is not known)
