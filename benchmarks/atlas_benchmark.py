@@ -50,6 +50,8 @@ import time
 from pathlib import Path
 from typing import Iterable, Optional
 
+from neuralatlas.atlas.evaluate import UNIFORM_KEYS
+
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data" / "shrec07"   # default of --data: the shared data beside the checkout
 RESULTS = ROOT / "benchmarks" / "results"
@@ -72,8 +74,7 @@ PAPER_KEYS = ("chamfer", "emd", "normal_chamfer", "normal_emd", "correspondence_
 METRICS = ("chamfer_squared", "emd_squared", "chamfer", "emd", "normal_chamfer", "normal_emd",
            "correspondence_l2", "correspondence_l2_surface", "lr_swap_fraction",
            "correspondence_l2_squared", "correspondence_l2_surface_squared",
-           "chamfer_uniform", "emd_uniform", "chamfer_squared_uniform", "emd_squared_uniform",
-           "normal_chamfer_uniform", "normal_emd_uniform")
+           *(f"{k}_uniform" for k in UNIFORM_KEYS))
 #: where each cell's trained atlas is kept (git-ignored; not needed to render the table)
 ATLASES = ROOT / "benchmarks" / "cache" / "atlas_cells"
 COLLECTIONS = ("teddy", "ant")
@@ -614,6 +615,9 @@ def main(argv=None) -> int:
             table.write_text(render(read_cells(args.cells), current_hash=h))
         left = None if args.limit is None else max(args.limit - ran, 0)
         ran += _complete(todo, args, h, stop_at, table, overrides, left)
+    if args.dry_run:
+        print(f"would run or re-evaluate {ran} cell(s); {table} left as it is")
+        return 0
     table.parent.mkdir(parents=True, exist_ok=True)
     table.write_text(render(read_cells(args.cells), current_hash=h))
     print(f"wrote {table} ({ran} cell(s) run or re-evaluated)")
