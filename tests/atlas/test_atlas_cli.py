@@ -75,3 +75,21 @@ def test_report_sections(tmp_path):
     assert "data:image/png;base64" in html and "chamfer_squared" in html
     # one shape: the paper's (collection) figures are not set beside it
     assert "paper (SHREC" not in html and "not shown for one shape" in html
+
+
+def test_atlas_chamfer_option_reaches_the_config_and_refuses_unknown_variants(tmp_path, capsys):
+    from neuralatlas.atlas.result import SurfaceAtlas
+
+    V, _ = sphere(1)
+    np.savetxt(tmp_path / "s.xyz", np.c_[V, V])
+    for given, want in ((None, "sqrt"), ("squared", "squared")):  # fast's default, then Eq. 6
+        out = tmp_path / f"s_{want}.npz"
+        extra = [] if given is None else ["--chamfer", given]
+        assert main(["atlas", str(tmp_path / "s.xyz"), "-o", str(out), "--steps", "1", "--points", "50",
+                     "--no-mesh", *extra]) == 0
+        assert SurfaceAtlas.load(out).config["chamfer"] == want
+    capsys.readouterr()
+    assert main(["atlas", str(tmp_path / "s.xyz"), "-o", str(tmp_path / "x.npz"), "--steps", "1",
+                 "--chamfer", "cubed"]) == 2
+    err = capsys.readouterr().err
+    assert "--chamfer" in err and "cubed" in err and not (tmp_path / "x.npz").exists()

@@ -64,7 +64,14 @@ def test_two_steps_of_the_paper_preset_on_a_genus_one_shape():
 def test_unknown_presets_methods_and_options_raise():
     assert set(PRESETS) == {"fast", "paper", "fast-warm"}
     assert not atlas_config("fast").warm_start and not atlas_config("paper").warm_start
-    assert atlas_config("fast-warm").warm_start  # ours: the only preset that is not the paper's formulation
+    assert atlas_config("fast-warm").warm_start  # ours: the warm start is in no other preset
+    # the printed Eq. 6 in paper; the released code's plain distances in the CPU presets (and any method)
+    assert atlas_config("paper").chamfer == "squared"
+    assert {atlas_config(p, m).chamfer for p in ("fast", "fast-warm") for m in ("full", "atlasnet-1")} == {"sqrt"}
+    assert atlas_config("fast", chamfer="squared").chamfer == "squared"
+    fw, f = atlas_config("fast-warm"), atlas_config("fast")
+    assert {k: v for k, v in vars(fw).items() if k not in ("name", "warm_start")} == \
+        {k: v for k, v in vars(f).items() if k not in ("name", "warm_start")}
     with pytest.raises(NeuralAtlasError, match="warm_start_share"):
         atlas_config("fast-warm", warm_start_share=1.0)
     with pytest.raises(NeuralAtlasError, match="unknown preset"):

@@ -110,10 +110,12 @@ def test_genus1_prepare(tmp_path):
 
 
 def test_atlas_choices_match_the_api():
+    from neuralatlas.atlas.losses import CHAMFER_VARIANTS
     from neuralatlas.atlas.train import METHODS, PRESETS
-    from neuralatlas.cli.atlas import ATLAS_METHODS, ATLAS_PRESETS
+    from neuralatlas.cli.atlas import ATLAS_CHAMFERS, ATLAS_METHODS, ATLAS_PRESETS
 
     assert tuple(PRESETS) == ATLAS_PRESETS and tuple(METHODS) == ATLAS_METHODS
+    assert tuple(CHAMFER_VARIANTS) == ATLAS_CHAMFERS
 
 
 def test_fit_of_a_mesh_prints_the_cleaning_notes(tmp_path):

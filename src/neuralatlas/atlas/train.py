@@ -13,12 +13,17 @@ Presets (:func:`atlas_config`):
 * ``paper``: the paper's sizes (M = K = 10⁴ points/components, 5 × 256 MLPs,
   256-d latent codes) and weights;
 * ``fast``: the CPU default: M = K = 1000, 4 × 128 MLPs, 64-d codes, the same
-  weights (λ's scaled with M as above) and α = 0.05 instead of 0.01. Measured on
-  teddy_1, 120 s single-thread runs (load ≈ 5-7): M = 2000 / α = 0.01 gave
-  Chamfer 5.8, normal Chamfer 1.06 (×10⁻²); M = 1000: 3.6 / 1.13; M = 1000 with
-  α = 0.05: 3.0 / 0.34; α = 0.1: 4.3 / 0.47. With few steps the α-scaled normal
-  term is too weak to fix φ's orientation at α = 0.01; evaluation always reports
-  normals at the paper's α.
+  weights (λ's scaled with M as above), α = 0.05 instead of 0.01, and the released
+  code's Chamfer (``chamfer="sqrt"``: plain nearest-neighbour distances) instead of
+  Eq. 6's squared ones. α, measured on teddy_1, 120 s single-thread runs (load ≈ 5-7):
+  M = 2000 / α = 0.01 gave Chamfer 5.8, normal Chamfer 1.06 (×10⁻²); M = 1000:
+  3.6 / 1.13; M = 1000 with α = 0.05: 3.0 / 0.34; α = 0.1: 4.3 / 0.47. With few
+  steps the α-scaled normal term is too weak to fix φ's orientation at α = 0.01;
+  evaluation always reports normals at the paper's α. The Chamfer: a squared
+  distance pulls a gap of width w with a force ∝ w, so narrow gaps along the chart's
+  seams and at limb tips stay open; on two collections at 30 minutes the plain
+  distance left a third of them to half of them (``benchmarks/results/atlas_config_probe.jsonl``,
+  docs/atlas.md). ``paper`` keeps Eq. 6.
 
 Methods (the rows of Table 1, switches on the same code path): ``full``
 (φ, ψ, n, r, p, i), ``phi-psi-n-r-p``, ``phi-n-r-p``, ``phi-n-r``, ``phi-n``,
@@ -127,7 +132,7 @@ class AtlasConfig:
 
 
 def _fast() -> AtlasConfig:
-    return AtlasConfig(name="fast")
+    return AtlasConfig(name="fast", chamfer="sqrt")
 
 
 def _paper() -> AtlasConfig:
@@ -136,10 +141,11 @@ def _paper() -> AtlasConfig:
 
 
 def _fast_warm() -> AtlasConfig:
-    return AtlasConfig(name="fast-warm", warm_start=True)
+    return replace(_fast(), name="fast-warm", warm_start=True)
 
 
-#: ``paper`` and ``fast`` are the paper's formulation; ``fast-warm`` adds our warm start (collections)
+#: ``paper`` is the paper's formulation as printed; ``fast`` its CPU sizes with the released code's
+#: Chamfer; ``fast-warm`` adds our warm start (collections)
 PRESETS: dict[str, Callable[[], AtlasConfig]] = {"fast": _fast, "paper": _paper, "fast-warm": _fast_warm}
 
 _OFF = dict(normals=False, repulsion=False, chart_map=False, isometric=False)

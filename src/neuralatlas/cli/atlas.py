@@ -10,13 +10,15 @@ from .common import (ExportFile, InputFile, OutputDir, OutputFile, OutputTransac
                      add_export_options, add_seed_option, count, deprecated_alias, export_into, finite, positive,
                      print_json, progress_enabled, resolve_device)
 
-__all__ = ["register", "cmd_atlas", "cmd_atlas_eval", "write_atlas_outputs", "ATLAS_PRESETS", "ATLAS_METHODS"]
+__all__ = ["register", "cmd_atlas", "cmd_atlas_eval", "write_atlas_outputs", "ATLAS_PRESETS", "ATLAS_METHODS",
+           "ATLAS_CHAMFERS"]
 
-#: the names of neuralatlas.atlas.train.PRESETS and METHODS (spelled out so that building the parser does not
-#: import torch; tests/cli/test_cli.py checks they agree)
+#: the names of neuralatlas.atlas.train.PRESETS, METHODS and atlas.losses.CHAMFER_VARIANTS (spelled out so
+#: that building the parser does not import torch; tests/cli/test_cli.py checks they agree)
 ATLAS_PRESETS = ("fast", "paper", "fast-warm")
 ATLAS_METHODS = ("full", "phi-psi-n-r-p", "phi-n-r-p", "phi-n-r", "phi-n", "phi", "atlasnet-1", "atlasnet-10",
                  "atlasnet2-1", "atlasnet2-10")
+ATLAS_CHAMFERS = ("squared", "sqrt")
 
 
 def _outputs_dir(out: Path) -> Path:
@@ -88,6 +90,8 @@ def cmd_atlas(args: argparse.Namespace) -> int:
         over["components"] = args.samples
     if args.device != "cpu":
         over["device"] = args.device
+    if args.chamfer is not None:
+        over["chamfer"] = args.chamfer
     cfg = atlas_config(args.preset, args.method, **over)
     if args.budget is None and args.steps is None and len(shapes) > 1:
         cfg.budget_s = cfg.budget_s * min(len(shapes), 3)
@@ -189,6 +193,9 @@ def register(sub, common) -> None:
     sa.add_argument("--samples", type=count(1, 10_000_000),
                     help="points per step and mixture components (default: the preset's)")
     deprecated_alias(sa, "--points", "--samples", "samples", type=count(1, 10_000_000))
+    sa.add_argument("--chamfer", choices=list(ATLAS_CHAMFERS),
+                    help="reconstruction distance: sqrt = plain nearest-neighbour distances (the released code's; "
+                         "fast's default), squared = Eq. 6 (paper's default)")
     add_seed_option(sa)
     add_device_option(sa)
     sa.add_argument("--texture", help="image drawn on the shared domain (default: a checkerboard)")
