@@ -5,8 +5,10 @@ kind ``collection`` (the four shapes of a SHREC'07 class, correspondence over th
 keypoints) or ``single`` (one shape). Cells run one at a time, each in its own process
 (its time and peak RSS are its own), in a fixed priority order (:func:`plan`):
 
-1. the full method (our ``fast-warm`` preset, and the paper's formulation ``fast``) and
-   ``atlasnet-1`` on the teddy and ant collections, seeds 0-3 (seed-major);
+1. the full method (``fast``), ``atlasnet-1``, the full method with our warm start
+   (``fast-warm``) and with the printed Eq. 6 instead of the released code's Chamfer
+   (``fast+eq6``, a :data:`VARIANTS` entry: a preset changed by named overrides, a row of its own)
+   on the teddy and ant collections, seeds 0-3 (seed-major);
 2. single-shape rows (full, atlasnet-1) on teddy_1 and ant_1;
 3. the other ablations and baselines on both collections, seed 0; then seeds 1-3.
 
@@ -16,7 +18,7 @@ cores, torch version and threads), the load average before and after, the traini
 wall seconds and all metrics. A cell already in the file with the current code hash (of
 the modules that determine the trained atlas, :data:`MEASURED`; for a record made at a clean
 commit, recomputed from that commit's sources) is skipped; when those sources changed, it
-is run again (the old record stays, marked stale in the table). ``evaluate.py`` is hashed on
+is run again (the old record stays, in a row of its own marked "(earlier code)"). ``evaluate.py`` is hashed on
 its own (``eval_hash``): a change there re-runs nothing, because a metric's definition never
 changes under its name (a new definition is a new key). A metric added later is blank for
 the cells measured before it, and its column shows its own count. Each cell's atlas is kept
@@ -81,20 +83,32 @@ COLLECTIONS = ("teddy", "ant")
 
 
 # ---- cells ------------------------------------------------------------------------------------
+#: named changes of a preset measured as rows of their own (``preset+variant`` in keys and tables)
+VARIANTS = {"eq6": {"chamfer": "squared"}}  # the printed Eq. 6 (squared distances) at the CPU sizes
+
+
+def preset_label(c: dict) -> str:
+    """``fast``, or ``fast+eq6`` for a cell of a :data:`VARIANTS` entry."""
+    return c["preset"] + (f"+{c['variant']}" if c.get("variant") else "")
+
+
 def cell_key(c: dict) -> str:
-    return f"{c['kind']}/{c['target']}/{c['method']}/{c['preset']}/{c['budget']:g}s/seed{c['seed']}"
+    return f"{c['kind']}/{c['target']}/{c['method']}/{preset_label(c)}/{c['budget']:g}s/seed{c['seed']}"
 
 
 def plan(*, budget_collection: float, budget_single: float, seeds: Iterable[int] = (0, 1, 2, 3),
          collections: Iterable[str] = COLLECTIONS) -> list[dict]:
     """All cells in priority order (see the module docstring)."""
     seeds, colls = list(seeds), list(collections)
-    first = [("full", "fast-warm"), ("atlasnet-1", "fast"), ("full", "fast")]
+    first = [("full", "fast"), ("atlasnet-1", "fast"), ("full", "fast-warm"), ("full", "fast+eq6")]
     cells = []
 
     def add(kind, target, method, preset, seed):
+        preset, _, variant = preset.partition("+")
         c = {"kind": kind, "target": target, "method": method, "preset": preset, "seed": seed,
              "budget": budget_collection if kind == "collection" else budget_single}
+        if variant:
+            c["variant"] = variant
         if all(cell_key(c) != cell_key(o) for o in cells):
             cells.append(c)
 
@@ -102,7 +116,7 @@ def plan(*, budget_collection: float, budget_single: float, seeds: Iterable[int]
         for coll in colls:
             for m, p in first:
                 add("collection", coll, m, p, seed)
-    for coll in colls:  # (the warm start is for collections: single shapes use the paper's formulation)
+    for coll in colls:  # (the warm start is for collections: single shapes use fast)
         for m in ("full", "atlasnet-1"):
             add("single", f"{coll}_1", m, "fast", seeds[0])
     rest = [m for m in PAPER if m not in ("full", "atlasnet-1")]
@@ -314,6 +328,7 @@ def run_cell(cell: dict, *, data: Path, threads: int, overrides: dict) -> dict:
     else:
         files, kps = [data / f"{cell['target']}.obj"], None
     started = _utc_now()
+    overrides = {**VARIANTS.get(cell.get("variant") or "", {}), **overrides}
     spec = {"shapes": [str(f) for f in files], "keypoints": kps, "method": cell["method"], "preset": cell["preset"],
             "seed": cell["seed"], "budget": cell["budget"], "threads": threads, "overrides": overrides,
             "save": str(atlas_path(cell, started))}
@@ -409,10 +424,13 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
             head += ["corr.", "corr. surf.", "L/R", "corr.²"]
         head += ["steps", "train s", "stale"]
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        rows = sorted({(r["method"], r["preset"]) for r in sel},
-                      key=lambda mp: (list(PAPER).index(mp[0]) if mp[0] in PAPER else 99, mp[1]))
-        for method, preset in rows:
-            rs = [r for r in sel if (r["method"], r["preset"]) == (method, preset)]
+        fresh = (lambda r: current_hash is None or record_hash(r) == current_hash)
+        rows = sorted({(r["method"], preset_label(r), fresh(r)) for r in sel},
+                      key=lambda mp: (not mp[2], list(PAPER).index(mp[0]) if mp[0] in PAPER else 99, mp[1]))
+        for method, preset, current in rows:
+            rs = [r for r in sel if (r["method"], preset_label(r), fresh(r)) == (method, preset, current)]
+            if not current:
+                preset += " (earlier code)"
             p = PAPER.get(method, (method,) + (None,) * 5)
             pk = dict(zip(PAPER_KEYS, p[1:]))
 
@@ -446,18 +464,23 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
         vals += ["–"] * (4 if kind == "collection" else 0) + ["", "", ""]
         lines += ["| " + " | ".join(vals) + " |", ""]
         if kind == "collection":
-            lines += targets(sel, fl) + [""]
+            lines += targets(sel, fl, current_hash=current_hash) + [""]
     return "\n".join(lines) + "\n"
 
 
-def targets(sel: list[dict], floor: dict) -> list[str]:
-    """Issue 17's targets for one collection table, each with how far it is missed."""
+def targets(sel: list[dict], floor: dict, *, current_hash: Optional[str] = None) -> list[str]:
+    """Issue 17's targets for one collection table, each with how far it is missed.
+
+    Rows of cells measured on other code than ``current_hash`` are labelled "(earlier code)" and
+    compared with the `atlasnet-1` cells of the same kind."""
     out = ["Targets (issue 17): correspondence ≤ 2.6; Chamfer and EMD (released-code variants, the ones the paper's "
            "figures match) no more than 10 % of (paper − floor) above the paper's figure; the full method better "
            "than `atlasnet-1` on correspondence at this budget."]
     best = {}
+    old = " (earlier code)"
     for r in sel:
-        best.setdefault((r["method"], r["preset"]), []).append(r)
+        stale = current_hash is not None and record_hash(r) != current_hash
+        best.setdefault((r["method"], preset_label(r) + (old if stale else "")), []).append(r)
     for (method, preset), rs in best.items():
         if method != "full":
             continue
@@ -474,7 +497,8 @@ def targets(sel: list[dict], floor: dict) -> list[str]:
                     n_of = f" (n = {s[2]})" if s[2] < len(rs) else ""
                     out.append(f"- `full`/{preset}{how}: {k} {s[0]:.2f}{n_of} (limit {lim:.2f}) → "
                                + ("met" if s[0] <= lim else f"missed by {s[0] - lim:.2f}"))
-        an = _stats([r.get("correspondence_l2") for r in best.get(("atlasnet-1", "fast"), [])])
+        an = _stats([r.get("correspondence_l2")
+                     for r in best.get(("atlasnet-1", "fast" + (old if preset.endswith(old) else "")), [])])
         if c and an:
             out.append(f"- `full`/{preset} vs `atlasnet-1`: {c[0]:.2f} vs {an[0]:.2f} → "
                        + ("better" if c[0] < an[0] else f"worse by {c[0] - an[0]:.2f}"))
@@ -482,11 +506,12 @@ def targets(sel: list[dict], floor: dict) -> list[str]:
         if c2:
             out.append(f"- `full`/{preset}, read as the mean squared distance (n = {c2[2]}): {c2[0]:.2f} → "
                        + ("met" if c2[0] <= 2.6 else f"missed by {c2[0] - 2.6:.2f}"))
-    an2 = _stats([r.get("correspondence_l2_squared") for r in best.get(("atlasnet-1", "fast"), [])])
-    if an2:
-        out.append(f"- `atlasnet-1` read as the mean squared distance (n = {an2[2]}): {an2[0]:.2f} against the "
-                   f"paper's 2.6 ± 0.8 for it (plain: "
-                   f"{_stats([r.get('correspondence_l2') for r in best[('atlasnet-1', 'fast')]])[0]:.2f})")
+    for label in ("fast", "fast" + old):
+        an2 = _stats([r.get("correspondence_l2_squared") for r in best.get(("atlasnet-1", label), [])])
+        if an2:
+            plain = _stats([r.get("correspondence_l2") for r in best[("atlasnet-1", label)]])
+            out.append(f"- `atlasnet-1`/{label} read as the mean squared distance (n = {an2[2]}): {an2[0]:.2f} "
+                       f"against the paper's 2.6 ± 0.8 for it (plain: {plain[0]:.2f})")
     return out
 
 
@@ -561,7 +586,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3])
     ap.add_argument("--collections", nargs="+", default=list(COLLECTIONS))
     ap.add_argument("--only", nargs="+", default=None, metavar="METHOD", help="only cells of these methods")
-    ap.add_argument("--presets", nargs="+", default=None, metavar="PRESET", help="only cells of these presets")
+    ap.add_argument("--presets", nargs="+", default=None, metavar="PRESET",
+                    help="only cells of these presets (a variant as PRESET+VARIANT, e.g. fast+eq6)")
     ap.add_argument("--kinds", nargs="+", default=["collection", "single"], choices=["collection", "single"])
     ap.add_argument("--override", default="{}", help="JSON AtlasConfig overrides for every cell (recorded)")
     ap.add_argument("--threads", type=int, default=1)
@@ -585,7 +611,7 @@ def main(argv=None) -> int:
     todo = [c for c in plan(budget_collection=args.budget_collection, budget_single=args.budget_single,
                             seeds=args.seeds, collections=args.collections)
             if c["kind"] in args.kinds and (args.only is None or c["method"] in args.only)
-            and (args.presets is None or c["preset"] in args.presets)]
+            and (args.presets is None or preset_label(c) in args.presets)]
     overrides = json.loads(args.override)
     stop_at = _deadline(args.deadline)
     ran = 0

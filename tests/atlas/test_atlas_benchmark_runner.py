@@ -53,9 +53,12 @@ def test_plan_puts_the_first_priority_cells_first():
     b = _bench()
     cells = b.plan(budget_collection=1800, budget_single=600)
     first = [(c["kind"], c["target"], c["method"], c["preset"], c["seed"]) for c in cells[:6]]
-    assert first == [("collection", "teddy", "full", "fast-warm", 0), ("collection", "teddy", "atlasnet-1", "fast", 0),
-                     ("collection", "teddy", "full", "fast", 0), ("collection", "ant", "full", "fast-warm", 0),
-                     ("collection", "ant", "atlasnet-1", "fast", 0), ("collection", "ant", "full", "fast", 0)]
+    assert first == [("collection", "teddy", "full", "fast", 0), ("collection", "teddy", "atlasnet-1", "fast", 0),
+                     ("collection", "teddy", "full", "fast-warm", 0), ("collection", "teddy", "full", "fast", 0),
+                     ("collection", "ant", "full", "fast", 0), ("collection", "ant", "atlasnet-1", "fast", 0)]
+    # the fourth is the Eq. 6 variant of fast: a row of its own
+    assert cells[3].get("variant") == "eq6" and b.cell_key(cells[3]) == "collection/teddy/full/fast+eq6/1800s/seed0"
+    assert b.VARIANTS["eq6"] == {"chamfer": "squared"}
     assert len({b.cell_key(c) for c in cells}) == len(cells)
     seeds = [c["seed"] for c in cells if c["kind"] == "collection" and c["method"] == "full"
              and c["preset"] == "fast-warm"]
@@ -80,7 +83,7 @@ def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monk
     recs = b.read_cells(cells)
     assert len(recs) == 1 and len(calls) == 1
     r = recs[0]
-    assert r["key"] == "collection/teddy/full/fast-warm/1800s/seed0"
+    assert r["key"] == "collection/teddy/full/fast/1800s/seed0"
     for k in ("commit", "code_hash", "machine", "load_before", "load_after", "wall_seconds", "train_seconds"):
         assert k in r
     assert {"cpu", "cores", "torch", "threads"} <= set(r["machine"])
@@ -90,16 +93,22 @@ def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monk
     # a second invocation skips the finished cell and runs the next one
     assert b.main(args + ["--limit", "1"]) == 0
     recs = b.read_cells(cells)
-    assert [x["key"] for x in recs] == ["collection/teddy/full/fast-warm/1800s/seed0",
-                                        "collection/teddy/full/fast/1800s/seed0"]
-    assert calls[1]["preset"] == "fast" and calls[1]["seed"] == 0
+    assert [x["key"] for x in recs] == ["collection/teddy/full/fast/1800s/seed0",
+                                        "collection/teddy/full/fast-warm/1800s/seed0"]
+    assert calls[1]["preset"] == "fast-warm" and calls[1]["seed"] == 0 and calls[1]["overrides"] == {}
+    # the third is the Eq. 6 variant: its own key, its change of the preset passed to the child and recorded
+    assert b.main(args + ["--limit", "1"]) == 0
+    recs = b.read_cells(cells)
+    assert recs[2]["key"] == "collection/teddy/full/fast+eq6/1800s/seed0" and recs[2]["variant"] == "eq6"
+    assert calls[2]["preset"] == "fast" and calls[2]["overrides"] == {"chamfer": "squared"}
+    assert recs[2]["overrides"] == {"chamfer": "squared"}
     # a partial (and torn) file renders: mean ± std over the seeds present and their count
     with open(cells, "a") as f:
         f.write(json.dumps({**recs[0], "key": recs[0]["key"].replace("seed0", "seed1"), "seed": 1,
                             "chamfer": 3.0}) + "\n")
         f.write('{"key": "torn')
     md = b.render(b.read_cells(cells), current_hash=b.code_hash())
-    row = next(line for line in md.splitlines() if "`full` | fast-warm" in line)
+    row = next(line for line in md.splitlines() if "`full` | fast |" in line)
     cols = [c.strip() for c in row.strip("|").split("|")]
     assert cols[2] == "2" and cols[5] == "2.50 ± 0.50 [2.3]"  # two seeds of Ch.; the paper's figure beside it
     assert "floor (two samples of the input)" in md and "SHORT" not in md
@@ -109,7 +118,7 @@ def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monk
         f.write("\n" + json.dumps({**recs[0], "key": recs[0]["key"].replace("seed0", "seed2"), "seed": 2,
                             "correspondence_l2_squared": 0.7}) + "\n")
     md = b.render(b.read_cells(cells), current_hash=b.code_hash())
-    row = next(line for line in md.splitlines() if "`full` | fast-warm" in line)
+    row = next(line for line in md.splitlines() if "`full` | fast |" in line)
     cols = [c.strip() for c in row.strip("|").split("|")]
     assert cols[2] == "3" and cols[14] == "0.70 ± 0.00 (n = 1) [0.8]"
     assert "read as the mean squared distance (n = 1): 0.70 → met" in md
@@ -119,18 +128,29 @@ def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monk
                             "emd_uniform": 5.5}) + "\n")
     md = b.render(b.read_cells(cells), current_hash=b.code_hash())
     head = next(line for line in md.splitlines() if line.startswith("| row"))
-    row = next(line for line in md.splitlines() if "`full` | fast-warm" in line)
+    row = next(line for line in md.splitlines() if "`full` | fast |" in line)
     hcols = [c.strip() for c in head.strip("|").split("|")]
     cols = [c.strip() for c in row.strip("|").split("|")]
     assert cols[hcols.index("EMD unif.")] == "5.50 ± 0.00 (n = 1) [5.9]"
-    assert "`full`/fast-warm, on area-uniform samples (ours): emd 5.50 (n = 1) (limit" in md
+    assert "`full`/fast, on area-uniform samples (ours): emd 5.50 (n = 1) (limit" in md
+    assert "`full` | fast+eq6 | 1 |" in md
     # a code change makes cells stale: they run again
     real = b.code_hash
     monkeypatch.setattr(b, "code_hash", lambda package=b.PACKAGE, commit=None: real(commit=commit) if commit
                         else "changed")
     n = len(calls)
     assert b.main(args + ["--limit", "1"]) == 0
-    assert len(calls) == n + 1 and calls[-1]["preset"] == "fast-warm"
+    assert len(calls) == n + 1 and calls[-1]["preset"] == "fast"
+    # cells of the current code and of earlier code are rows of their own, never averaged together
+    dirty = "0" * 39 + "+dirty"  # (a dirty commit: the stored hash counts)
+    fast = [x for x in b.read_cells(cells) if x["key"].startswith("collection/teddy/full/fast/")]
+    mixed = [{**x, "commit": dirty, "code_hash": "old"} for x in fast[1:4]]  # seeds 1-3
+    mixed.append({**fast[0], "commit": dirty, "code_hash": "new", "chamfer": 9.0})
+    md = b.render(mixed, current_hash="new")
+    cur = next(line for line in md.splitlines() if "`full` | fast |" in line)
+    assert "| 1 |" in cur and "9.00 ± 0.00" in cur
+    assert "`full` | fast (earlier code) | 3 |" in md
+    assert "`full`/fast (earlier code): correspondence" in md and "`full`/fast: correspondence" in md
 
 
 def test_runner_completes_records_that_lack_a_later_metric(tmp_path, monkeypatch):
