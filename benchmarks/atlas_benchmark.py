@@ -83,6 +83,11 @@ COLLECTIONS = ("teddy", "ant")
 
 
 # ---- cells ------------------------------------------------------------------------------------
+#: what the rows of earlier code were trained with (printed under the heading when there are any)
+EARLIER_CODE = ("Rows marked *(earlier code)* were trained before commit 4109e22 (21 December 2026), when `fast` and "
+                "`fast-warm` trained with the printed Eq. 6 (squared distances): the formulation that `fast+eq6` "
+                "measures now. `fast` has trained with the released code's Chamfer (plain distances) since "
+                "(docs/atlas.md, \"The Chamfer the training uses\").")
 #: named changes of a preset measured as rows of their own (``preset+variant`` in keys and tables)
 VARIANTS = {"eq6": {"chamfer": "squared"}}  # the printed Eq. 6 (squared distances) at the CPU sizes
 
@@ -405,6 +410,8 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
              "evaluation runs outside it. Single-shape rows are on SHREC shapes, so the paper's single-shape "
              "figures (other shapes) are never set beside them; collection rows carry the paper's SHREC figures.",
              ""]
+    if current_hash is not None and any(record_hash(r) != current_hash for r in cells):
+        lines += [EARLIER_CODE, ""]
     groups = sorted({(r["kind"], r["target"] if r["kind"] == "single" else r["target"], r["budget"]) for r in cells},
                     key=lambda g: (g[0] != "collection", g[1], -g[2]))
     for kind, target, budget in groups:

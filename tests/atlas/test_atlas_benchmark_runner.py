@@ -149,7 +149,8 @@ def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monk
     md = b.render(mixed, current_hash="new")
     cur = next(line for line in md.splitlines() if "`full` | fast |" in line)
     assert "| 1 |" in cur and "9.00 ± 0.00" in cur
-    assert "`full` | fast (earlier code) | 3 |" in md
+    assert "`full` | fast (earlier code) | 3 |" in md and "Rows marked *(earlier code)*" in md
+    assert "Rows marked" not in b.render(mixed[3:], current_hash="new")
     assert "`full`/fast (earlier code): correspondence" in md and "`full`/fast: correspondence" in md
 
 
