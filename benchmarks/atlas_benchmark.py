@@ -140,8 +140,41 @@ EVALUATION = ("evaluate.py",)
 _HASH_AT: dict = {}
 
 
+def code_tokens(src: bytes) -> bytes:
+    """A module's code without its comments, docstrings and layout: what the hash covers.
+
+    The tokens of ``src`` (``tokenize``) minus comments, blank lines and statements that are only a
+    string literal (docstrings), indentation as INDENT/DEDENT whatever its width; so a reworded
+    docstring or comment leaves a cell current and any change to the code does not. A source that
+    does not tokenize is taken as it is.
+    """
+    import io
+    import tokenize
+
+    skip = {tokenize.COMMENT, tokenize.NL, tokenize.ENCODING}
+    try:
+        toks = [t for t in tokenize.tokenize(io.BytesIO(src).readline) if t.type not in skip]
+    except (tokenize.TokenError, SyntaxError, IndentationError):
+        return src
+    starts = {tokenize.NEWLINE, tokenize.INDENT, tokenize.DEDENT}
+    out, i = [], 0
+    while i < len(toks):
+        t = toks[i]
+        if t.type == tokenize.STRING and (i == 0 or toks[i - 1].type in starts):
+            j = i
+            while j < len(toks) and toks[j].type == tokenize.STRING:
+                j += 1
+            if j == len(toks) or toks[j].type in (tokenize.NEWLINE, tokenize.ENDMARKER):
+                i = j  # a statement that is only a string literal: a docstring
+                continue
+        out.append(f"{t.type}:{'' if t.type == tokenize.INDENT else t.string}")
+        i += 1
+    return "\n".join(out).encode()
+
+
 def code_hash(package: Path = PACKAGE, *, commit: Optional[str] = None) -> str:
-    """SHA-256 (16 hex digits) over the measured atlas modules (:data:`MEASURED`, name and content).
+    """SHA-256 (16 hex digits) over the measured atlas modules (:data:`MEASURED`, name and
+    :func:`code_tokens` of the content: docstrings and comments do not count).
 
     With ``commit``, the sources as committed there (``git show``), so a record made at a clean
     commit can be checked against the current code whatever hash definition it was written with.
@@ -162,14 +195,14 @@ def _sources_hash(modules: tuple, package: Path, commit: Optional[str]) -> str:
             for name in modules:
                 p = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:{rel / name}"], capture_output=True)
                 if p.returncode == 0:
-                    h.update(name.encode() + b"\0" + p.stdout + b"\0")
+                    h.update(name.encode() + b"\0" + code_tokens(p.stdout) + b"\0")
             _HASH_AT[(commit, modules)] = h.hexdigest()[:16]
         return _HASH_AT[(commit, modules)]
     h = hashlib.sha256()
     for name in modules:
         f = package / name
         if f.is_file():
-            h.update(name.encode() + b"\0" + f.read_bytes() + b"\0")
+            h.update(name.encode() + b"\0" + code_tokens(f.read_bytes()) + b"\0")
     return h.hexdigest()[:16]
 
 

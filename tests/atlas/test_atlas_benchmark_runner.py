@@ -42,11 +42,31 @@ def test_an_evaluation_change_leaves_the_training_hash_alone(tmp_path):
     train0, eval0 = b.code_hash(pkg), b.eval_hash(pkg)
     assert (train0, eval0) == (b.code_hash(), b.eval_hash())
     with open(pkg / "evaluate.py", "a") as f:
-        f.write("\n# a new metric\n")
+        f.write("\nNEW_METRIC = 1\n")
     assert b.code_hash(pkg) == train0 and b.eval_hash(pkg) != eval0
-    with open(pkg / "losses.py", "a") as f:
-        f.write("\n# a new loss\n")
+    # comments, docstrings and layout do not count; code does
+    src = (pkg / "losses.py").read_text()
+    (pkg / "losses.py").write_text(src.replace('"""', '"""Reworded. ', 1) + "\n\n# a comment\n")
+    assert b.code_hash(pkg) == train0
+    (pkg / "losses.py").write_text(src + "\nNEW_LOSS = 1\n")
     assert b.code_hash(pkg) != train0
+
+
+def test_code_tokens_drop_docstrings_and_comments_and_keep_every_other_string():
+    b = _bench()
+    a = b'''"""doc"""
+import x  # c
+def f(a):
+    """doc"""
+    s = "kept"
+    return a + 1
+'''
+    assert b.code_tokens(a) == b.code_tokens(a.replace(b"doc", b"other doc").replace(b"# c", b"# d"))
+    assert b.code_tokens(a) == b.code_tokens(a.replace(b"    return", b"\n    return"))  # layout
+    assert b.code_tokens(a) != b.code_tokens(a.replace(b'"kept"', b'"kept2"'))
+    assert b.code_tokens(a) != b.code_tokens(a.replace(b"a + 1", b"a + 2"))
+    broken = b'x = """never closed\n'  # does not tokenize: hashed as it is
+    assert b.code_tokens(broken) == broken
 
 
 def test_plan_puts_the_first_priority_cells_first():

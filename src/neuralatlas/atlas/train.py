@@ -21,9 +21,9 @@ Presets (:func:`atlas_config`):
   steps the α-scaled normal term is too weak to fix φ's orientation at α = 0.01;
   evaluation always reports normals at the paper's α. The Chamfer: a squared
   distance pulls a gap of width w with a force ∝ w, so narrow gaps along the chart's
-  seams and at limb tips stay open; on two collections at 30 minutes the plain
-  distance left a third of them to half of them (``benchmarks/results/atlas_config_probe.jsonl``,
-  docs/atlas.md). ``paper`` keeps Eq. 6.
+  seams and at limb tips stay open; in four 30-minute collection cells the plain
+  distance halved them and lowered the Chamfer by 0.24-0.37 ×10⁻²
+  (``benchmarks/results/atlas_config_probe.jsonl``, docs/atlas.md). ``paper`` keeps Eq. 6.
 
 Methods (the rows of Table 1, switches on the same code path): ``full``
 (φ, ψ, n, r, p, i), ``phi-psi-n-r-p``, ``phi-n-r-p``, ``phi-n-r``, ``phi-n``,
