@@ -97,6 +97,16 @@ def preset_label(c: dict) -> str:
     return c["preset"] + (f"+{c['variant']}" if c.get("variant") else "")
 
 
+def is_current(r: dict, current_hash: Optional[str]) -> bool:
+    """Whether record ``r`` was measured on the code of ``current_hash`` (always, without a hash)."""
+    return current_hash is None or record_hash(r) == current_hash
+
+
+def row_label(r: dict, current: bool) -> str:
+    """A table row's preset label: :func:`preset_label`, marked "(earlier code)" for cells of other code."""
+    return preset_label(r) + ("" if current else " (earlier code)")
+
+
 def cell_key(c: dict) -> str:
     return f"{c['kind']}/{c['target']}/{c['method']}/{preset_label(c)}/{c['budget']:g}s/seed{c['seed']}"
 
@@ -443,7 +453,7 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
              "evaluation runs outside it. Single-shape rows are on SHREC shapes, so the paper's single-shape "
              "figures (other shapes) are never set beside them; collection rows carry the paper's SHREC figures.",
              ""]
-    if current_hash is not None and any(record_hash(r) != current_hash for r in cells):
+    if not all(is_current(r, current_hash) for r in cells):
         lines += [EARLIER_CODE, ""]
     groups = sorted({(r["kind"], r["target"] if r["kind"] == "single" else r["target"], r["budget"]) for r in cells},
                     key=lambda g: (g[0] != "collection", g[1], -g[2]))
@@ -464,13 +474,13 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
             head += ["corr.", "corr. surf.", "L/R", "corr.²"]
         head += ["steps", "train s", "stale"]
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        fresh = (lambda r: current_hash is None or record_hash(r) == current_hash)
-        rows = sorted({(r["method"], preset_label(r), fresh(r)) for r in sel},
-                      key=lambda mp: (not mp[2], list(PAPER).index(mp[0]) if mp[0] in PAPER else 99, mp[1]))
+        by_row = {}
+        for r in sel:
+            current = is_current(r, current_hash)
+            by_row.setdefault((r["method"], row_label(r, current), current), []).append(r)
+        rows = sorted(by_row, key=lambda mp: (not mp[2], list(PAPER).index(mp[0]) if mp[0] in PAPER else 99, mp[1]))
         for method, preset, current in rows:
-            rs = [r for r in sel if (r["method"], preset_label(r), fresh(r)) == (method, preset, current)]
-            if not current:
-                preset += " (earlier code)"
+            rs = by_row[(method, preset, current)]
             p = PAPER.get(method, (method,) + (None,) * 5)
             pk = dict(zip(PAPER_KEYS, p[1:]))
 
@@ -490,7 +500,7 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
             if kind == "collection":
                 vals += [cell("correspondence_l2"), cell("correspondence_l2_surface"), cell("lr_swap_fraction"),
                          cell("correspondence_l2_squared", paper_key="correspondence_l2")]
-            stale = sum(record_hash(r) != current_hash for r in rs) if current_hash else 0
+            stale = 0 if current else len(rs)
             vals += [_fmt(_stats([r.get("steps") for r in rs]), 0), _fmt(_stats([r.get("train_seconds") for r in rs]), 0),
                      str(stale)]
             lines.append("| " + " | ".join(vals) + " |")
@@ -516,11 +526,12 @@ def targets(sel: list[dict], floor: dict, *, current_hash: Optional[str] = None)
     out = ["Targets (issue 17): correspondence ≤ 2.6; Chamfer and EMD (released-code variants, the ones the paper's "
            "figures match) no more than 10 % of (paper − floor) above the paper's figure; the full method better "
            "than `atlasnet-1` on correspondence at this budget."]
-    best = {}
-    old = " (earlier code)"
+    best, current_of = {}, {}
     for r in sel:
-        stale = current_hash is not None and record_hash(r) != current_hash
-        best.setdefault((r["method"], preset_label(r) + (old if stale else "")), []).append(r)
+        current = is_current(r, current_hash)
+        label = row_label(r, current)
+        best.setdefault((r["method"], label), []).append(r)
+        current_of[label] = current
     for (method, preset), rs in best.items():
         if method != "full":
             continue
@@ -538,7 +549,7 @@ def targets(sel: list[dict], floor: dict, *, current_hash: Optional[str] = None)
                     out.append(f"- `full`/{preset}{how}: {k} {s[0]:.2f}{n_of} (limit {lim:.2f}) → "
                                + ("met" if s[0] <= lim else f"missed by {s[0] - lim:.2f}"))
         an = _stats([r.get("correspondence_l2")
-                     for r in best.get(("atlasnet-1", "fast" + (old if preset.endswith(old) else "")), [])])
+                     for r in best.get(("atlasnet-1", row_label({"preset": "fast"}, current_of[preset])), [])])
         if c and an:
             out.append(f"- `full`/{preset} vs `atlasnet-1`: {c[0]:.2f} vs {an[0]:.2f} → "
                        + ("better" if c[0] < an[0] else f"worse by {c[0] - an[0]:.2f}"))
@@ -546,7 +557,7 @@ def targets(sel: list[dict], floor: dict, *, current_hash: Optional[str] = None)
         if c2:
             out.append(f"- `full`/{preset}, read as the mean squared distance (n = {c2[2]}): {c2[0]:.2f} → "
                        + ("met" if c2[0] <= 2.6 else f"missed by {c2[0] - 2.6:.2f}"))
-    for label in ("fast", "fast" + old):
+    for label in (row_label({"preset": "fast"}, c) for c in (True, False)):
         an2 = _stats([r.get("correspondence_l2_squared") for r in best.get(("atlasnet-1", label), [])])
         if an2:
             plain = _stats([r.get("correspondence_l2") for r in best[("atlasnet-1", label)]])

@@ -46,9 +46,10 @@ def dense_gaps(atlas, *, n_rec: int = 200_000, n_in: int = 20_000, seed: int = 0
         _, _, X, _ = atlas.sample(i, n_rec, seed=seed + 7919 * (i + 1))
         Y, _ = sh.sample(n_in, rng)
         Y2, _ = sh.sample(n_rec, rng)
+        other = cKDTree(Y2)
         a.append(cKDTree(X).query(Y)[0].mean())
-        b.append(cKDTree(Y2).query(X[:n_in])[0].mean())
-        f.append(cKDTree(Y2).query(Y)[0].mean())
+        b.append(other.query(X[:n_in])[0].mean())
+        f.append(other.query(Y)[0].mean())
     return {"gap_in_to_rec": 100 * float(np.mean(a)), "gap_rec_to_in": 100 * float(np.mean(b)),
             "gap_floor": 100 * float(np.mean(f))}
 
