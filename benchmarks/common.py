@@ -17,7 +17,8 @@ there, so a run killed half-way resumes where it stopped; ``render`` rebuilds
 
 Every cell record carries: ``commit`` and ``dirty`` (git HEAD and whether the declared
 code paths had uncommitted changes), ``code_commit`` and ``code_tree`` (the last commit
-touching the code paths and their git object ids), ``machine`` (CPU model, cores,
+touching the code paths and their git object ids), ``code_digest`` (the code's definitions, blind to
+which file holds them: a cell stays current across a pure move of code, see :func:`same_code`), ``machine`` (CPU model, cores,
 torch version and threads, Python, platform), ``load_before`` / ``load_after``
 (1, 5, 15 min load averages), ``wall_s`` (the cell's wall-clock) and ``row`` (the
 benchmark's own figures, which must include the training seconds of every method).
@@ -43,7 +44,7 @@ RESULTS = Path(os.environ.get("NEURALATLAS_BENCH_RESULTS", ROOT / "benchmarks" /
 DATA = Path(os.environ.get("NEURALATLAS_DATA", ROOT.parent / "shared" / "data"))
 
 __all__ = ["ROOT", "RESULTS", "DATA", "Benchmark", "TrainingClock", "machine_record", "git_record",
-           "load_average", "code_commit", "code_tree", "markdown_table"]
+           "load_average", "code_commit", "code_tree", "code_digest", "same_code", "markdown_table"]
 
 
 # -- provenance ---------------------------------------------------------------------------------------------
@@ -79,9 +80,9 @@ def machine_record() -> dict:
     return rec
 
 
-def _git(*args: str) -> Optional[str]:
+def _git(*args: str, repo: Path = ROOT) -> Optional[str]:
     try:
-        r = subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, timeout=30)
+        r = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, timeout=30)
     except (OSError, subprocess.TimeoutExpired):
         return None
     return r.stdout.strip() if r.returncode == 0 else None
@@ -101,13 +102,122 @@ def code_tree(paths: Iterable[str], rev: str = "HEAD") -> dict:
     return {p: _git("rev-parse", f"{rev}:{p}") for p in paths}
 
 
+# Top-level names whose assignment is bookkeeping, not measured code (see :func:`code_digest`).
+_UNMEASURED_NAMES = {"__all__", "CODE_PATHS"}
+
+
+def _definitions(src: str) -> list[str]:
+    """``ast.dump`` of every top-level statement of a module, minus imports, docstrings and bookkeeping.
+
+    Imports are dropped at every depth (which module a name comes from is not what a figure measures),
+    as are the docstrings of the module, its classes and functions (the strings that open a body), and
+    top-level assignments to ``__all__`` and ``CODE_PATHS``. A syntax error gives the source itself.
+    """
+    import ast
+
+    try:
+        tree = ast.parse(src)
+    except SyntaxError:
+        return [src]
+
+    class _Strip(ast.NodeTransformer):
+        def visit_Import(self, node):
+            return None
+
+        visit_ImportFrom = visit_Import
+
+        def _body(self, node):
+            self.generic_visit(node)
+            body = node.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(getattr(body[0], "value", None), ast.Constant) \
+                    and isinstance(body[0].value.value, str):
+                body = body[1:]
+            node.body = body or [ast.Pass()]
+            return node
+
+        visit_FunctionDef = visit_AsyncFunctionDef = visit_ClassDef = _body
+
+    out = []
+    for i, node in enumerate(tree.body):
+        if i == 0 and isinstance(node, ast.Expr) and isinstance(getattr(node, "value", None), ast.Constant) \
+                and isinstance(node.value.value, str):
+            continue
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            continue
+        targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) else []
+        if targets and all(isinstance(t, ast.Name) and t.id in _UNMEASURED_NAMES for t in targets):
+            continue
+        node = _Strip().visit(node)
+        if node is not None:
+            out.append(ast.dump(node, annotate_fields=False, include_attributes=False))
+    return out
+
+
+_DIGESTS: dict = {}
+
+
+def code_digest(paths: Iterable[str], rev: str = "HEAD", *, repo: Path = ROOT) -> Optional[str]:
+    """SHA-256 (16 hex digits) of the code under ``paths`` at ``rev``, blind to where each definition lives.
+
+    The Python files under the paths contribute the multiset of their top-level definitions
+    (:func:`_definitions`: imports, docstrings, comments, layout, ``__all__`` and ``CODE_PATHS`` do not
+    count), pooled over all files; every other file contributes its git object id. So moving a function
+    from one module to another (splitting a file by concept) leaves the digest unchanged, while any edit
+    of a definition changes it. Paths missing at ``rev`` contribute nothing; None where git cannot
+    list or read ``rev`` (not a checkout, a shallow clone without that commit).
+    """
+    import hashlib
+
+    paths = sorted(set(paths))
+    sha = _git("rev-parse", "--verify", "--quiet", f"{rev}^{{commit}}", repo=repo)
+    if sha is None:
+        return None
+    key = (str(repo), sha, tuple(paths))
+    if key in _DIGESTS:
+        return _DIGESTS[key]
+    listing = _git("ls-tree", "-r", sha, "--", *paths, repo=repo) if paths else ""
+    if listing is None:
+        return None
+    items = []
+    for line in listing.splitlines():
+        meta, name = line.split("\t", 1)
+        blob = meta.split()[2]
+        if name.endswith(".py"):
+            src = _git("cat-file", "blob", blob, repo=repo)
+            if src is None:
+                return None
+            items += [hashlib.sha256(d.encode()).hexdigest() for d in _definitions(src)]
+        else:
+            items.append(f"{name}:{blob}")
+    digest = hashlib.sha256("\n".join(sorted(items)).encode()).hexdigest()[:16]
+    _DIGESTS[key] = digest
+    return digest
+
+
+def same_code(record: dict, now: dict, paths: Iterable[str]) -> bool:
+    """Whether a cell ``record`` measured the code that ``now`` (a :func:`git_record` of ``paths``) describes.
+
+    The same object ids of the declared paths, or else the same :func:`code_digest`: the record's own
+    (``code_digest``, or recomputed at its clean ``commit`` over the paths it declared) against the
+    current paths' digest at HEAD. A record with uncommitted changes only matches by object ids.
+    """
+    if record.get("code_tree") is not None and record.get("code_tree") == now.get("code_tree"):
+        return True
+    if record.get("dirty") or not record.get("commit"):
+        return False
+    theirs = record.get("code_digest") or code_digest(list(record.get("code_tree") or paths), rev=record["commit"])
+    mine = now.get("code_digest") or code_digest(paths)
+    return theirs is not None and theirs == mine
+
+
 def git_record(paths: Iterable[str] = ()) -> dict:
     """``commit`` (HEAD), ``code_commit`` (last commit touching ``paths``), ``code_tree`` (their object ids at HEAD)
     and ``dirty`` (uncommitted changes under ``paths``)."""
     paths = list(paths)
     status = _git("status", "--porcelain", "--", *paths) if paths else _git("status", "--porcelain")
     return {"commit": _git("rev-parse", "HEAD"), "code_commit": code_commit(paths) if paths else None,
-            "code_tree": code_tree(paths), "dirty": bool(status) if status is not None else None}
+            "code_tree": code_tree(paths), "code_digest": code_digest(paths) if paths else None,
+            "dirty": bool(status) if status is not None else None}
 
 
 # -- training clock -----------------------------------------------------------------------------------------
@@ -221,8 +331,8 @@ class Benchmark:
     def current(self, params: dict) -> Optional[dict]:
         """The stored record of ``params`` if it was measured at this code commit from a clean tree."""
         rec = self._cells.get(_key(params))
-        if (rec is None or self.fresh or rec.get("dirty") or self.git["dirty"]
-                or rec.get("code_tree") != self.git["code_tree"] or rec.get("started") is None):
+        if (rec is None or self.fresh or rec.get("dirty") or self.git["dirty"] or rec.get("started") is None
+                or not same_code(rec, self.git, self.code_paths)):
             return None
         return rec
 

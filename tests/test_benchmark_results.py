@@ -3,7 +3,9 @@
 A results file written by ``benchmarks.common.Benchmark`` records, per cell, the git
 object ids of the code paths its benchmark declares (``code_tree``). The file is
 *fresh* when every cell was measured from a clean tree with the same content of those
-paths as HEAD has now; older files without ``code_tree`` fall back to
+paths as HEAD has now, or with the same *code digest* (``benchmarks.common.code_digest``: the
+definitions under the paths, blind to which file holds each, so a file split by concept keeps
+its cells); older files without ``code_tree`` fall back to
 ``git merge-base --is-ancestor LAST_CODE_COMMIT CELL_COMMIT``. A file that is not
 fresh must be listed, with a reason, in benchmarks/results/STALE.json; the listed
 files are reported as skipped (``pytest -rs`` prints the reasons).
@@ -20,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import Benchmark, TrainingClock, code_tree, machine_record  # noqa: E402
+from benchmarks.common import Benchmark, TrainingClock, code_digest, code_tree, machine_record, same_code  # noqa: E402
 
 
 def _git(*args):
@@ -69,9 +71,11 @@ def _stale_reasons(doc: dict) -> list[str]:
         if c.get("dirty"):
             out.append(f"cell {c['params']}: measured with uncommitted changes in {doc['code_paths']}")
         if c.get("code_tree") is not None:
-            changed = [p for p in doc["code_paths"] if c["code_tree"].get(p) != now.get(p)]
-            if changed:
-                out.append(f"cell {c['params']} (commit {str(c.get('commit'))[:10]}): {', '.join(changed)} changed since")
+            if same_code(c, {"code_tree": now}, doc["code_paths"]):
+                continue
+            changed = [p for p in sorted(set(doc["code_paths"]) | set(c["code_tree"]))
+                       if c["code_tree"].get(p) != now.get(p)]
+            out.append(f"cell {c['params']} (commit {str(c.get('commit'))[:10]}): {', '.join(changed)} changed since")
         elif shallow:
             pytest.skip("shallow clone: the commit history needed to date these results is missing")
         elif last and c.get("commit") and _git("merge-base", "--is-ancestor", last, c["commit"]) is None:
@@ -151,7 +155,7 @@ def test_cell_store_resumes_and_renders(tmp_path, monkeypatch):
     b.cell({"k": 3}, lambda: calls.append(3) or {"value": 3})
     assert calls == [1, 2, 3]
     b2 = make()
-    b2.git = {**b2.git, "code_tree": {"benchmarks/common.py": "0" * 40}}  # the code changed: measured again
+    b2.git = {**b2.git, "code_tree": {"benchmarks/common.py": "0" * 40}, "code_digest": "0" * 16}  # changed code
     b2.cell({"k": 1}, lambda: calls.append(1) or {"value": 1})
     assert calls == [1, 2, 3, 1]
     md = b2.render(lambda cells: "\n".join(f"| {c['row']['value']} |" for c in cells))
@@ -163,6 +167,7 @@ def test_cell_store_resumes_and_renders(tmp_path, monkeypatch):
     if _git("rev-parse", "--is-inside-work-tree") == "true":
         assert _stale_reasons(doc) == [] or all("changed since" in r for r in _stale_reasons(doc))
         doc["cells"][0]["code_tree"] = {"benchmarks/common.py": "0" * 40}
+        doc["cells"][0]["code_digest"] = "0" * 16
         assert any("changed since" in r for r in _stale_reasons(doc))
 
 
@@ -184,3 +189,88 @@ def test_two_drivers_of_one_store_render_each_others_cells(tmp_path):
 def test_machine_record_fields():
     m = machine_record()
     assert m["cores"] >= 1 and m["torch"] and m["torch_threads"] >= 1 and m["cpu_model"]
+
+
+# -- the code digest: blind to where a definition lives, not to what it does ---------------------------------
+
+_MODULE = '''"""A module."""
+from math import sqrt
+
+__all__ = ["area", "Box"]
+SCALE = 2.0
+
+
+def area(a, b):
+    """The area."""
+    return SCALE * a * b  # a comment
+
+
+class Box:
+    """A box."""
+
+    def volume(self, h):
+        import math
+        return math.prod((h, h))
+'''
+
+
+def _git_in(repo, *args):
+    subprocess.run(["git", "-C", str(repo), *args], check=True, capture_output=True,
+                   env={"GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t",
+                        "GIT_COMMITTER_EMAIL": "t@t", "PATH": "/usr/bin:/bin"})
+    return subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+
+
+def _commit(repo, files: dict, message: str) -> str:
+    for name in list((repo / "pkg").glob("*.py")) if (repo / "pkg").exists() else []:
+        name.unlink()
+    for name, text in files.items():
+        (repo / name).parent.mkdir(parents=True, exist_ok=True)
+        (repo / name).write_text(text)
+    _git_in(repo, "add", "-A")
+    return _git_in(repo, "commit", "-q", "-m", message)
+
+
+def test_code_digest_is_blind_to_moves_docstrings_and_imports_but_not_to_edits(tmp_path):
+    """A file split by concept keeps the digest (so its cells stay current); an edited body changes it."""
+    if subprocess.run(["git", "--version"], capture_output=True).returncode != 0:
+        pytest.skip("git is not installed")
+    repo = tmp_path / "r"
+    repo.mkdir()
+    _git_in(repo, "init", "-q")
+    one = _commit(repo, {"pkg/a.py": _MODULE, "pkg/data.txt": "x"}, "one file")
+    head, box = _MODULE.split("\n\n\nclass Box:")
+    moved = _commit(repo, {"pkg/a.py": head.replace("A module.", "Areas, reworded.") + "\n# moved out\n",
+                           "pkg/box.py": "from .a import SCALE\n__all__ = ['Box']\n\n\nclass Box:" + box,
+                           "pkg/data.txt": "x"}, "split")
+    d = lambda rev, paths=("pkg",): code_digest(list(paths), rev, repo=repo)
+    assert d(one) is not None and d(one) == d(moved)
+    assert d(one, ["pkg/a.py"]) == d(moved, ["pkg/a.py", "pkg/box.py"])
+    edited = _commit(repo, {"pkg/a.py": head.replace("SCALE * a * b", "SCALE * a * b + 0"),
+                            "pkg/box.py": "class Box:" + box, "pkg/data.txt": "x"}, "an edit")
+    assert d(edited) != d(moved)
+    data = _commit(repo, {"pkg/a.py": head, "pkg/box.py": "class Box:" + box, "pkg/data.txt": "y"}, "data")
+    assert d(data) != d(moved)
+    renamed = _commit(repo, {"pkg/a.py": head.replace("def area(", "def surface("), "pkg/box.py": "class Box:" + box,
+                             "pkg/data.txt": "x"}, "a renamed function")
+    assert d(renamed) != d(moved)
+    assert code_digest(["pkg"], "0" * 40, repo=repo) is None
+
+
+def test_same_code_accepts_a_moved_definition_and_rejects_a_dirty_record(tmp_path):
+    if subprocess.run(["git", "--version"], capture_output=True).returncode != 0:
+        pytest.skip("git is not installed")
+    repo = tmp_path / "r"
+    repo.mkdir()
+    _git_in(repo, "init", "-q")
+    one = _commit(repo, {"pkg/a.py": _MODULE}, "one file")
+    head, box = _MODULE.split("\n\n\nclass Box:")
+    moved = _commit(repo, {"pkg/a.py": head, "pkg/box.py": "class Box:" + box}, "split")
+    rec = {"commit": one, "dirty": False, "code_tree": {"pkg/a.py": "1" * 40},
+           "code_digest": code_digest(["pkg/a.py"], one, repo=repo)}
+    now = {"code_tree": {"pkg/a.py": "2" * 40, "pkg/box.py": "3" * 40},
+           "code_digest": code_digest(["pkg/a.py", "pkg/box.py"], moved, repo=repo)}
+    assert same_code(rec, now, ["pkg/a.py", "pkg/box.py"])
+    assert not same_code({**rec, "dirty": True}, now, ["pkg/a.py", "pkg/box.py"])
+    assert not same_code(rec, {**now, "code_digest": "0" * 16}, ["pkg/a.py", "pkg/box.py"])
+    assert same_code({**rec, "code_digest": None, "dirty": True, "code_tree": now["code_tree"]}, now, [])
