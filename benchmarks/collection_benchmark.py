@@ -44,7 +44,8 @@ from benchmarks.common import DATA as _DATA, Benchmark  # noqa: E402
 
 DATA = _DATA / "shrec07"
 CODE_PATHS = ["benchmarks/collection_benchmark.py", "src/neuralatlas/maps/collection.py",
-              "src/neuralatlas/maps/pair.py", "src/neuralatlas/maps/surface_to_surface.py",
+              "src/neuralatlas/maps/collection_metrics.py", "src/neuralatlas/maps/domain_inverse.py",
+              "src/neuralatlas/viz/collection_sections.py", "src/neuralatlas/maps/pair.py", "src/neuralatlas/maps/surface_to_surface.py",
               "src/neuralatlas/maps/schedule.py"]
 SETS = {
     "teddy": {"cut": [22, 7, 12, 13, 9, 23], "constraints": [0, 15, 16, 21]},
@@ -62,7 +63,8 @@ def run_set(name: str, a, tmp: Path) -> tuple[dict, list]:
     import neuralatlas as na
     from neuralatlas.io.keypoints import read_keypoints
     from neuralatlas.maps import fit_surface_map, preset
-    from neuralatlas.maps.collection import collection_preset, map_collection, render_collection
+    from neuralatlas.maps.collection import collection_preset, map_collection
+    from neuralatlas.viz.collection_sections import render_collection
 
     spec = SETS[name]
     shapes = [f"{name}_{i}" for i in range(1, 5)]

@@ -110,7 +110,7 @@ def _definitions(src: str) -> list[str]:
     """``ast.dump`` of every top-level statement of a module, minus imports, docstrings and bookkeeping.
 
     Imports are dropped at every depth (which module a name comes from is not what a figure measures),
-    as are the docstrings of the module, its classes and functions (the strings that open a body), and
+    and with them an ``if`` left with nothing in it (``if TYPE_CHECKING:``), as are the docstrings of the module, its classes and functions (the strings that open a body), and
     top-level assignments to ``__all__`` and ``CODE_PATHS``. A syntax error gives the source itself.
     """
     import ast
@@ -125,6 +125,13 @@ def _definitions(src: str) -> list[str]:
             return None
 
         visit_ImportFrom = visit_Import
+
+        def visit_If(self, node):            # ``if TYPE_CHECKING:`` with only imports in it: nothing is left
+            self.generic_visit(node)
+            if not node.body and not node.orelse:
+                return None
+            node.body = node.body or [ast.Pass()]
+            return node
 
         def _body(self, node):
             self.generic_visit(node)

@@ -65,7 +65,7 @@ PICTURES = RESULTS  # where table() draws the per-face pictures
 
 CODE_PATHS = ["benchmarks/map_benchmark.py", "benchmarks/data/cow.txt", "benchmarks/data/spot.txt", "src/neuralatlas/maps",
               "src/neuralatlas/metrics", "src/neuralatlas/preparation.py", "src/neuralatlas/prepared",
-              "src/neuralatlas/geometry/cut.py"]
+              "src/neuralatlas/geometry/cut.py", "src/neuralatlas/viz/collection_sections.py"]
 CAPTION = ("Surface-to-surface maps, the delivered vertex map: every source vertex sent through the map, each source "
            "triangle mapped linearly onto the triangle of its vertices' images, both shapes at unit area "
            "(`neuralatlas.metrics.vertex_map_distortion`). Same map training budget for every method of a pair (the "

@@ -33,7 +33,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.common import ROOT, Benchmark  # noqa: E402
 
-CODE_PATHS = ["benchmarks/texture_bake.py", "src/neuralatlas/export", "src/neuralatlas/maps", "src/neuralatlas/demo.py"]
+CODE_PATHS = ["benchmarks/texture_bake.py", "src/neuralatlas/export", "src/neuralatlas/maps", "src/neuralatlas/demo.py",
+              "src/neuralatlas/viz/collection_sections.py"]
 CAPTION = ("Baked texture transfer against the old per-vertex transfer on the demo pair (spot → a smoothly "
            "deformed spot, `neuralatlas demo --quick --seed 0`, whose map is the same input for every row). "
            "Colour errors: mean |ΔRGB| in 0..255 per random source surface point against the target texture at the "

@@ -62,7 +62,8 @@ def _collection_rules(args) -> None:
 def cmd_collection(args: argparse.Namespace) -> int:
     from ..errors import NeuralAtlasError
     from ..io.keypoints import read_keypoints
-    from ..maps.collection import PICTURE_NAME, collection_preset, map_collection, render_collection
+    from ..maps.collection import PICTURE_NAME, collection_preset, map_collection
+    from ..viz.collection_sections import render_collection
 
     cuts = args.cut_through or args.keypoints
     out = Path(args.output)

@@ -88,21 +88,23 @@ from typing import Optional, Sequence
 import numpy as np
 import torch
 
-from ..diffgeo import conformal_energy, det_2x2, first_fundamental_form, fold_barrier, inverse_2x2, relative_metric
+from ..diffgeo import conformal_energy, det_2x2, first_fundamental_form, fold_barrier, relative_metric
 from ..diffgeo import symmetric_dirichlet
 from ..errors import FormatError, NeuralAtlasError
-from ..io.keypoints import Keypoints, keypoints_to_uv
+from ..io.keypoints import Keypoints
 from ..io.npzfile import read_npz, write_npz
-from .pair import SurfacePair, _interior_keypoints, inconsistent_keypoints, landmark_constraints, map_surfaces
+from .collection_metrics import _baselines, cycle_errors, evaluate_collection
+from .domain_inverse import DomainInverse, InducedPairMap, forward_with_jacobian
+from .pair import SurfacePair, _interior_keypoints, inconsistent_keypoints, landmark_constraints
 from .parametrize import regular_points
 from .planar import PlanarMapConfig, ResidualPlanarMap
 from .schedule import StepBudget, StepGuard
 from .surface_map import NeuralSurfaceMap
-from .surface_to_surface import CompositeMap, PairConfig, _clamped, _mesh_target_jacobians, _sample_source, _seam_points, evaluate_pair, fit_rotation, pair_preset
+from .surface_to_surface import CompositeMap, PairConfig, _clamped, _mesh_target_jacobians, _sample_source, _seam_points, fit_rotation, pair_preset
 
 __all__ = ["CollectionConfig", "collection_preset", "forward_with_jacobian", "DomainInverse", "InducedPairMap", "SurfaceCollection",
-           "optimize_collection", "map_collection", "evaluate_collection", "cycle_errors", "render_collection",
-           "add_surface_collection_sections", "KIND", "VERSION", "FILE_NAME"]
+           "optimize_collection", "map_collection", "evaluate_collection", "cycle_errors", "KIND", "VERSION", "FILE_NAME",
+           "PICTURE_NAME"]
 
 logger = logging.getLogger(__name__)
 
@@ -147,118 +149,7 @@ def collection_preset(name: str, **overrides) -> CollectionConfig:
     return CollectionConfig(pair=pair, **mine)
 
 
-# ----------------------------------------------------------------------------- g and its Jacobian
-def forward_with_jacobian(g: CompositeMap, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(g(u) (N, 2), J_g(u) (N, 2, 2)) for g = h ∘ R: ``g.forward_with_jacobian(u)``, kept as a function
-    (the MLP carries the tangent vectors as extra rows of its matrix products)."""
-    return g.forward_with_jacobian(u)
-
-
-# ----------------------------------------------------------------------------- inversion
-def _disk_grid(n: int, radius: float) -> np.ndarray:
-    t = np.linspace(-radius, radius, n)
-    X, Y = np.meshgrid(t, t)
-    U = np.c_[X.ravel(), Y.ravel()]
-    return U[(U ** 2).sum(1) <= radius ** 2]
-
-
-class DomainInverse:
-    """g⁻¹ for a map g: Ω_c → Ω (a :class:`CompositeMap`), in float64.
-
-    ``inverse(p)``: p (N, 2) → (u (N, 2), residual |g(u) − p| (N,)). Start: the nearest
-    of g's values on a ``grid`` × ``grid`` table over the disk of radius 1.05; then
-    ``chord_iterations`` chord steps u ← u − J_g(u₀)⁻¹ (g(u) − p) with the tabulated Jacobian
-    (one forward pass each), then Newton u ← u − J_g(u)⁻¹ (g(u) − p) on the points not yet
-    converged (steps capped at 0.25, iterates kept within radius 1.25) until the residual is
-    below ``tol`` or ``iterations`` are done.
-    """
-
-    def __init__(self, g: torch.nn.Module, *, grid: int = 192, iterations: int = 20, tol: float = 1e-10,
-                 chord_iterations: int = 8):
-        from scipy.spatial import cKDTree
-
-        self.g = copy.deepcopy(g).double().eval()
-        for q in self.g.parameters():
-            q.requires_grad_(False)
-        self.iterations, self.tol, self.chord_iterations = iterations, tol, chord_iterations
-        self.cache: dict = {}  # preimages of the last few inputs (see InducedPairMap)
-        self.U = _disk_grid(grid, 1.05)
-        with torch.no_grad():
-            G, J = forward_with_jacobian(self.g, torch.from_numpy(self.U))
-            self.Jinv = torch.nan_to_num(inverse_2x2(J), nan=0.0, posinf=0.0, neginf=0.0)
-        self.tree = cKDTree(G.numpy())
-
-    @torch.no_grad()
-    def __call__(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        p = np.asarray(p, dtype=np.float64).reshape(-1, 2)
-        _, idx = self.tree.query(p)
-        u = torch.from_numpy(self.U[idx].copy())
-        pt = torch.from_numpy(p)
-        # chord iterations with the table's Jacobian at the start point (forward passes only; the
-        # contraction factor is |J(u₀)⁻¹ (J(u₀) − J(u))|, small at the table's spacing), then Newton
-        Jinv = self.Jinv[idx]
-        res = torch.full((len(p),), np.inf, dtype=torch.float64)
-        active = torch.arange(len(p))
-        for it in range(self.chord_iterations + self.iterations + 1):
-            r = self.g(u[active]) - pt[active]
-            res[active] = r.norm(dim=1)
-            keep = res[active] > self.tol
-            active, r = active[keep], r[keep]
-            if active.numel() == 0 or it == self.chord_iterations + self.iterations:
-                break
-            if it < self.chord_iterations:
-                du = (Jinv[active] @ r.unsqueeze(-1)).squeeze(-1)
-            else:
-                _, J = forward_with_jacobian(self.g, u[active])
-                du = (inverse_2x2(J) @ r.unsqueeze(-1)).squeeze(-1)
-            du = torch.nan_to_num(du, nan=0.0, posinf=0.0, neginf=0.0)
-            du = du * torch.clamp(0.25 / du.norm(dim=1, keepdim=True).clamp_min(1e-300), max=1.0)
-            un = u[active] - du
-            rn = un.norm(dim=1, keepdim=True)
-            u[active] = torch.where(rn > 1.25, un / rn * 1.25, un)
-        return u.numpy(), res.numpy()
-
-
-class InducedPairMap(torch.nn.Module):
-    """H_{i→j} = g_j ∘ g_i⁻¹: Ω_i → Ω_j with ``forward_with_jacobian`` (J = J_{g_j}(u) J_{g_i}(u)⁻¹, u = g_i⁻¹(p)).
-
-    Evaluated without gradients, in float64, returned in the input's dtype; g_i⁻¹ of the
-    last few inputs is cached (an evaluation asks for H and its Jacobian at the same points,
-    and every target j of one source i at the same samples).
-    """
-
-    def __init__(self, inv_i: DomainInverse, g_j: torch.nn.Module):
-        super().__init__()
-        self.inv_i, self.gj = inv_i, g_j
-
-    def preimage(self, p: torch.Tensor) -> torch.Tensor:
-        a = p.detach().cpu().double().numpy()
-        key = (a.shape, hash(a.tobytes()))
-        cache = self.inv_i.cache
-        if key not in cache:
-            if len(cache) >= 8:
-                cache.pop(next(iter(cache)))
-            cache[key] = torch.from_numpy(self.inv_i(a)[0])
-        return cache[key]
-
-    @torch.no_grad()
-    def forward(self, p: torch.Tensor) -> torch.Tensor:
-        return self.gj(self.preimage(p)).to(p.dtype)
-
-    @torch.no_grad()
-    def forward_with_jacobian(self, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        u = self.preimage(p)
-        y, Jj = forward_with_jacobian(self.gj, u)
-        _, Ji = forward_with_jacobian(self.inv_i.g, u)
-        return y.to(p.dtype), (Jj @ inverse_2x2(Ji)).to(p.dtype)
-
-
 # ----------------------------------------------------------------------------- the result
-def _clamp_disk(q: np.ndarray) -> np.ndarray:
-    r = np.linalg.norm(q, axis=1)
-    return np.where((r > 1)[:, None], q / np.maximum(r, 1e-12)[:, None] * (1 - 1e-9), q)
-
-
 class SurfaceCollection:
     """k surfaces in correspondence through a common domain; see :mod:`neuralatlas.maps.collection`.
 
@@ -525,140 +416,7 @@ def optimize_collection(maps: Sequence[NeuralSurfaceMap], P: Sequence[np.ndarray
                      "events": guard.events, "lr_reductions": guard.reductions}
 
 
-# ----------------------------------------------------------------------------- evaluation
-def _diag_of(phi) -> float:
-    V = phi.surface.V
-    return float(np.linalg.norm(V.max(0) - V.min(0)))
-
-
-def triangles(k: int) -> list[tuple[int, int, int]]:
-    """The cycles i → j → l → i measured: every triple i < j < l."""
-    return list(itertools.combinations(range(k), 3))
-
-
-def cycle_errors(maps: Sequence[NeuralSurfaceMap], transfer, cycles: Sequence[tuple[int, ...]], *,
-                 points: int = 2000, seed: int = 11, clamp: bool = True) -> dict:
-    """|φ_i(p′) − φ_i(p)| / diagonal_i for p′ = the point p sent around each cycle (i, j, …, i).
-
-    ``transfer(a, b, uv)``: Ω_a points (N, 2) → Ω_b (N, 2). Points p are uniform on S_i by
-    area; with ``clamp`` images are clamped into the disk after each map (as
-    :meth:`SurfacePair.transfer` does, so a point sent into the sliver outside the disk comes
-    back moved). Returns max, 99th percentile, mean and median over all points of all cycles
-    and the per-cycle maxima.
-    """
-    errs, per = [], {}
-    for c in cycles:
-        i = c[0]
-        p = maps[i].surface.sample_surface(points, seed=seed + i).uv
-        q = p
-        for a, b in zip(c, list(c[1:]) + [i]):
-            q = transfer(a, b, q)
-            q = _clamp_disk(q) if clamp else q
-        e = np.linalg.norm(maps[i].points(q) - maps[i].points(p), axis=1) / _diag_of(maps[i])
-        errs.append(e)
-        per["->".join(map(str, list(c) + [i]))] = float(e.max())
-    if not errs:
-        return {"cycle_error_rel_max": None, "cycle_error_rel_p99": None, "cycle_error_rel_mean": None,
-                "cycle_error_rel_median": None, "cycles": {}}
-    e = np.concatenate(errs)
-    return {"cycle_error_rel_max": float(e.max()), "cycle_error_rel_p99": float(np.quantile(e, 0.99)),
-            "cycle_error_rel_mean": float(e.mean()),
-            "cycle_error_rel_median": float(np.median(e)), "cycles": per}
-
-
-def _keypoint_data(maps, keypoints, heldout):
-    """Per shape: all keypoints' uv (K, 2), their xyz on φ's surface, and the held-out pair, or None."""
-    kp_uv = [keypoints_to_uv(kp, m.surface) for kp, m in zip(keypoints, maps)] if keypoints else None
-    kp_xyz = [m.surface.evaluate_uv(uv).points for m, uv in zip(maps, kp_uv)] if kp_uv else None
-    ho = None
-    if heldout is not None:
-        ho_uv = [keypoints_to_uv(kp, m.surface) for kp, m in zip(heldout, maps)]
-        ho = (ho_uv, [m.surface.evaluate_uv(uv).points for m, uv in zip(maps, ho_uv)])
-    return kp_uv, kp_xyz, ho
-
-
-_MEANS = ("d_iso_median", "d_iso_mean", "d_conf_median", "flipped_fraction", "keypoint_error_rel",
-          "heldout_keypoint_error_rel", "coverage", "outside_fraction", "seam_error_rel")
-
-
-def _pair_figures(pairs: dict) -> dict:
-    out = {}
-    for key in _MEANS:
-        vals = [r[key] for r in pairs.values() if r.get(key) is not None]
-        if vals:
-            out[key] = float(np.mean(vals))
-    return out
-
-
-def evaluate_collection(col: SurfaceCollection, keypoints: Optional[Sequence[Keypoints]] = None, *,
-                        heldout: Optional[Sequence[Keypoints]] = None, samples: int = 50_000,
-                        cycle_points: int = 2000) -> dict:
-    """Figures of every ordered pair F_{i→j} (:func:`evaluate_pair` with H = g_j ∘ g_i⁻¹), their means, cycle error.
-
-    Returns ``{"pairs": {"i->j": figures}, <means>, cycle_error_rel_max/mean/median, "cycles",
-    inverse_residual_max}``.
-    """
-    k = col.n_shapes
-    kp_uv, kp_xyz, ho = _keypoint_data(col.maps, keypoints, heldout)
-    pairs = {}
-    for i, j in itertools.permutations(range(k), 2):
-        H = InducedPairMap(col.inverse(i), col._gd[j])
-        pairs[f"{i}->{j}"] = evaluate_pair(H, col.maps[i], col.maps[j], None if kp_uv is None else kp_uv[i],
-                                           None if kp_xyz is None else kp_xyz[j], samples=samples,
-                                           heldout=None if ho is None else (ho[0][i], ho[1][j]))
-    res = max(float(col.inverse(i)(col.maps[i].surface.sample_surface(2000, seed=5).uv)[1].max()) for i in range(k))
-    free = cycle_errors(col.maps, col.transfer_uv, triangles(k), points=cycle_points, clamp=False)
-    return {"pairs": pairs, **_pair_figures(pairs),
-            **cycle_errors(col.maps, col.transfer_uv, triangles(k), points=cycle_points),
-            "cycle_error_rel_max_unclamped": free["cycle_error_rel_max"], "inverse_residual_max": res}
-
-
-def _pairwise_transfer(Hs: dict):
-    @torch.no_grad()
-    def transfer(a, b, uv):
-        return Hs[(a, b)](torch.as_tensor(uv, dtype=torch.float32)).double().numpy()
-    return transfer
-
-
-def _baselines(maps, keypoints, P, cfg: CollectionConfig, *, baseline: str, budget_s: Optional[float], seed: int,
-               heldout, samples: int, cycle_points: int) -> dict:
-    """The pairwise maps composed around the same cycles (``baseline="pairwise"``) and the proxy maps H = R_ij."""
-    k = len(maps)
-    kp_uv, kp_xyz, ho = _keypoint_data(maps, keypoints, heldout)
-    out = {}
-    proxyH, proxy_pairs = {}, {}
-    for i, j in itertools.permutations(range(k), 2):
-        R = fit_rotation(P[i], P[j]) if len(P[i]) else np.eye(2)
-        proxyH[(i, j)] = CompositeMap(ResidualPlanarMap(PlanarMapConfig(**cfg.pair.network)), R)
-    if baseline == "pairwise":
-        pc = cfg.pair if budget_s is None else PairConfig(**{**asdict(cfg.pair), "budget_s": budget_s})
-        Hs, pairs, secs = {}, {}, 0.0
-        for i, j in itertools.permutations(range(k), 2):
-            sp = map_surfaces(maps[i], maps[j], keypoints[i] if keypoints else None,
-                              keypoints[j] if keypoints else None, pc, seed=seed,
-                              heldout=None if heldout is None else (heldout[i], heldout[j]))
-            Hs[(i, j)] = sp.H
-            m = dict(sp.meta["metrics"])
-            proxy_pairs[f"{i}->{j}"] = m.pop("proxy")
-            pairs[f"{i}->{j}"] = m
-            secs += m["seconds"]
-        out["pairwise"] = {"pairs": pairs, **_pair_figures(pairs), "seconds": round(secs, 3),
-                           "budget_s_per_pair": pc.budget_s,
-                           **cycle_errors(maps, _pairwise_transfer(Hs), triangles(k), points=cycle_points),
-                           "cycle_error_rel_max_unclamped": cycle_errors(
-                               maps, _pairwise_transfer(Hs), triangles(k), points=cycle_points,
-                               clamp=False)["cycle_error_rel_max"]}
-    if not proxy_pairs:
-        for i, j in itertools.permutations(range(k), 2):
-            proxy_pairs[f"{i}->{j}"] = evaluate_pair(proxyH[(i, j)], maps[i], maps[j],
-                                                     None if kp_uv is None else kp_uv[i],
-                                                     None if kp_xyz is None else kp_xyz[j], samples=samples,
-                                                     heldout=None if ho is None else (ho[0][i], ho[1][j]))
-    out["proxy"] = {"pairs": proxy_pairs, **_pair_figures(proxy_pairs),
-                    **cycle_errors(maps, _pairwise_transfer(proxyH), triangles(k), points=cycle_points)}
-    return out
-
-
+# ----------------------------------------------------------------------------- the pipeline
 def _constraints(maps: Sequence[NeuralSurfaceMap], keypoints: Optional[Sequence[Keypoints]]
                  ) -> tuple[list[np.ndarray], int, list[str]]:
     """Per shape the constraint pre-images (landmarks first), the landmark count, and cut warnings."""
@@ -736,95 +494,3 @@ def map_collection(maps: Sequence[NeuralSurfaceMap], keypoints: Optional[Sequenc
                                           seed=seed, heldout=heldout, samples=samples, cycle_points=cycle_points)
     col.meta["metrics"] = metrics
     return col
-
-
-# ----------------------------------------------------------------------------- pictures
-def render_collection(col: SurfaceCollection, path: str | Path, *, squares: int = 12,
-                      panel: tuple[int, int] = (420, 460)) -> Path:
-    """PNG: every shape side by side wearing one checkerboard drawn on the common domain.
-
-    Face f of shape i gets the checker colour of g_i⁻¹(its uv centroid), so the same
-    square covers corresponding regions on all shapes; constraint keypoints are red dots.
-    """
-    import pyvista as pv
-
-    from ..viz.maps import _checker_rgb, _render_panels, save_titled_png
-
-    k = col.n_shapes
-    panels = []
-    for i, phi in enumerate(col.maps):
-        s = phi.surface
-        u = col.to_common(i, s.UV[s.F].mean(axis=1))
-        kp = phi.points(col.P[i]) if len(col.P[i]) else None
-        panels.append((s.V, s.F, _checker_rgb(u, squares), kp))
-
-    def draw(pl, n):
-        V, F, rgb, kp = panels[n]
-        mesh = pv.PolyData(V, np.c_[np.full(F.shape[0], 3), F].ravel())
-        mesh.cell_data["rgb"] = rgb
-        pl.add_mesh(mesh, scalars="rgb", rgb=True, smooth_shading=False)
-        if kp is not None:
-            diag = float(np.linalg.norm(V.max(0) - V.min(0)))
-            pl.add_mesh(pv.PolyData(kp).glyph(geom=pv.Sphere(radius=0.012 * diag), scale=False, orient=False),
-                        color=(0.85, 0.1, 0.1))
-        pl.view_isometric()
-
-    w, h = panel[0] * k, panel[1]
-    img = _render_panels(k, (w, h - 60), draw)
-    m = col.meta.get("metrics", {})
-    title = f"{k} shapes ({', '.join(col.names())}): one checkerboard on the common domain"
-    if m.get("d_iso_median") is not None:
-        title += (f"\nmean D_iso median {m['d_iso_median']:.2f}, flipped {100 * m.get('flipped_fraction', 0):.2f}%, "
-                  f"cycle error max {m.get('cycle_error_rel_max') or 0:.1e}")
-    return save_titled_png(img, title, path, size=(w, h), image_height=0.88)
-
-
-# ----------------------------------------------------------------------------- report
-def _table_rows(m: dict) -> dict:
-    rows = {"ours (collection)": m}
-    for name, b in (m.get("baselines") or {}).items():
-        rows[{"pairwise": "independent pairwise maps", "proxy": "proxy (rotations)"}.get(name, name)] = b
-    keys = [("d_iso_median", "D_iso median"), ("d_iso_mean", "D_iso mean"), ("flipped_fraction", "flipped %"),
-            ("keypoint_error_rel", "keypoint error"), ("heldout_keypoint_error_rel", "held-out error"),
-            ("seam_error_rel", "seam gap"), ("cycle_error_rel_max", "cycle error max"), ("cycle_error_rel_mean", "cycle error mean"),
-            ("seconds", "seconds")]
-    out = {}
-    for name, r in rows.items():
-        row = {}
-        for key, label in keys:
-            v = r.get(key)
-            row[label] = None if v is None else (100 * v if key == "flipped_fraction" else v)
-        out[name] = row
-    return out
-
-
-def add_surface_collection_sections(rep, col: SurfaceCollection, *, name: Optional[str] = None, **_) -> object:
-    """Report section of a :class:`SurfaceCollection`: method, means next to the baselines, per-pair table, picture."""
-    import tempfile
-
-    m = col.meta.get("metrics", {})
-    cfg = col.meta.get("config", {}).get("pair", {})
-    names = col.names()
-    rep.add_section(f"Cycle-consistent collection: {name or ', '.join(names)}",
-                    f"{col.n_shapes} shapes mapped through one common domain (F_i→j = φ_j ∘ g_j ∘ g_i⁻¹ ∘ φ_i⁻¹), "
-                    f"{cfg.get('energy', 'iso')} energy, {cfg.get('name', '?')} preset, {m.get('iterations', '?')} "
-                    f"iterations in {m.get('seconds', '?')} s, {m.get('pairs_per_step', '?')} pairs per step. "
-                    f"Cycle errors are measured by sending random points around every triangle i → j → l → i.")
-    rep.add_table("Means over all ordered pairs", _table_rows(m),
-                  note="keypoint errors relative to the target's bounding-box diagonal; flipped in %")
-    rows = []
-    for key, r in (m.get("pairs") or {}).items():
-        i, j = map(int, key.split("->"))
-        pw = ((m.get("baselines") or {}).get("pairwise") or {}).get("pairs", {}).get(key, {})
-        rows.append({"pair": f"{names[i]} → {names[j]}", "D_iso median": r.get("d_iso_median"),
-                     "flipped %": 100 * r.get("flipped_fraction", 0.0), "keypoint error": r.get("keypoint_error_rel"),
-                     "held-out error": r.get("heldout_keypoint_error_rel"),
-                     "pairwise D_iso median": pw.get("d_iso_median"),
-                     "pairwise held-out error": pw.get("heldout_keypoint_error_rel")})
-    if rows:
-        rep.add_table("Per ordered pair", rows)
-    with tempfile.TemporaryDirectory() as d:
-        png = render_collection(col, Path(d) / "c.png")
-        rep.add_image("One checkerboard carried through the collection", png.read_bytes(),
-                      caption="each face coloured by the common-domain checkerboard at g_i⁻¹ of its uv")
-    return rep

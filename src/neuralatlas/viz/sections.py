@@ -36,7 +36,7 @@ SECTION_WRITERS: dict[str, str] = {
     "neural_surface_map": "neuralatlas.viz.sections:add_neural_surface_map_sections",
     "neural_parameterization": "neuralatlas.viz.sections:add_neural_parameterization_sections",
     "surface_map_pair": "neuralatlas.viz.pair_sections:add_surface_map_pair_sections",
-    "surface_collection": "neuralatlas.maps.collection:add_surface_collection_sections",
+    "surface_collection": "neuralatlas.viz.collection_sections:add_surface_collection_sections",
     "implicit_surface": "neuralatlas.implicit.report:add_implicit_surface_sections",
     "surface_atlas": "neuralatlas.atlas.report:add_surface_atlas_sections",
 }
