@@ -231,15 +231,22 @@ def _commit(repo, files: dict, message: str) -> str:
     return _git_in(repo, "commit", "-q", "-m", message)
 
 
-def test_code_digest_is_blind_to_moves_docstrings_and_imports_but_not_to_edits(tmp_path):
-    """A file split by concept keeps the digest (so its cells stay current); an edited body changes it."""
+@pytest.fixture
+def scratch_repo(tmp_path):
+    """An empty git repository, and _MODULE cut into its head and the body of its class Box."""
     if subprocess.run(["git", "--version"], capture_output=True).returncode != 0:
         pytest.skip("git is not installed")
     repo = tmp_path / "r"
     repo.mkdir()
     _git_in(repo, "init", "-q")
-    one = _commit(repo, {"pkg/a.py": _MODULE, "pkg/data.txt": "x"}, "one file")
     head, box = _MODULE.split("\n\n\nclass Box:")
+    return repo, head, box
+
+
+def test_code_digest_is_blind_to_moves_docstrings_and_imports_but_not_to_edits(scratch_repo):
+    """A file split by concept keeps the digest (so its cells stay current); an edited body changes it."""
+    repo, head, box = scratch_repo
+    one = _commit(repo, {"pkg/a.py": _MODULE, "pkg/data.txt": "x"}, "one file")
     moved = _commit(repo, {"pkg/a.py": head.replace("A module.", "Areas, reworded.") + "\n# moved out\n",
                            "pkg/box.py": "from .a import SCALE\n__all__ = ['Box']\n\n\nclass Box:" + box,
                            "pkg/data.txt": "x"}, "split")
@@ -257,14 +264,9 @@ def test_code_digest_is_blind_to_moves_docstrings_and_imports_but_not_to_edits(t
     assert code_digest(["pkg"], "0" * 40, repo=repo) is None
 
 
-def test_same_code_accepts_a_moved_definition_and_rejects_a_dirty_record(tmp_path):
-    if subprocess.run(["git", "--version"], capture_output=True).returncode != 0:
-        pytest.skip("git is not installed")
-    repo = tmp_path / "r"
-    repo.mkdir()
-    _git_in(repo, "init", "-q")
+def test_same_code_accepts_a_moved_definition_and_rejects_a_dirty_record(scratch_repo):
+    repo, head, box = scratch_repo
     one = _commit(repo, {"pkg/a.py": _MODULE}, "one file")
-    head, box = _MODULE.split("\n\n\nclass Box:")
     moved = _commit(repo, {"pkg/a.py": head, "pkg/box.py": "class Box:" + box}, "split")
     rec = {"commit": one, "dirty": False, "code_tree": {"pkg/a.py": "1" * 40},
            "code_digest": code_digest(["pkg/a.py"], one, repo=repo)}
