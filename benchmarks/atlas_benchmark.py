@@ -260,6 +260,38 @@ def git_commit() -> Optional[str]:
         return None
 
 
+def measure_kept_atlases(measure, *, cells: Path, out: Path, collections: Iterable[str], threads: int,
+                         kinds: Optional[Iterable[str]] = None, extra=None, show: Iterable[str] = ()) -> int:
+    """Append ``measure(atlas, cell)`` for every kept atlas of ``cells`` not yet in ``out``; returns how many.
+
+    A cell counts when its ``atlas_file`` exists under the checkout, its ``target`` is in ``collections``
+    and (given ``kinds``) its ``kind`` is one of them. Each record of ``out`` is the cell's key, method,
+    preset, target, seed and atlas file, ``extra(cell)`` if given, commit, machine, threads, start and
+    load before and after, and the dict ``measure`` returns; ``show`` names the keys printed per atlas.
+    Used by the probes that need no training (``atlas_dense_gaps.py``, ``atlas_keypoint_errors.py``).
+    """
+    from neuralatlas.atlas.result import SurfaceAtlas
+
+    done = {r["atlas_file"] for r in read_cells(out)}
+    todo = {}
+    for r in read_cells(cells):
+        f = r.get("atlas_file")
+        if (f and r.get("target") in collections and (kinds is None or r.get("kind") in kinds)
+                and (ROOT / f).is_file() and f not in done):
+            todo[f] = r
+    for f, r in todo.items():
+        rec = {"key": r["key"], "method": r["method"], "preset": r["preset"], "target": r["target"],
+               "seed": r["seed"], "atlas_file": f, **(extra(r) if extra else {}), "commit": git_commit(),
+               "machine": {**machine(), "threads": threads}, "started_utc": _utc_now(),
+               "load_before": list(os.getloadavg())}
+        rec.update(measure(SurfaceAtlas.load(ROOT / f), r))
+        rec["load_after"] = list(os.getloadavg())
+        with open(out, "a") as fh:
+            fh.write(json.dumps(rec) + "\n")
+        print(json.dumps({k: rec[k] for k in ("key", *show)}), flush=True)
+    return len(todo)
+
+
 def read_cells(path: Path) -> list[dict]:
     """Every record of a cells file (blank or broken lines are skipped: a killed writer leaves at most one)."""
     if not path.is_file():

@@ -14,16 +14,13 @@ distance to 200 000 reconstructed points (four views, one row per atlas): where 
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
-import json
-import os
 import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
-from benchmarks.atlas_benchmark import RESULTS, git_commit, machine, read_cells  # noqa: E402
+from benchmarks.atlas_benchmark import RESULTS, measure_kept_atlases  # noqa: E402
 from benchmarks.atlas_config_probe import dense_gaps  # noqa: E402
 
 
@@ -79,26 +76,9 @@ def main(argv=None) -> int:
             ap.error("--picture needs at least one atlas file")
         print(gap_picture(a.atlases, a.picture))
         return 0
-    from neuralatlas.atlas.result import SurfaceAtlas
-
-    done = set()
-    if a.out.is_file():
-        done = {json.loads(line)["atlas_file"] for line in a.out.read_text().splitlines() if line.strip()}
-    files = {}
-    for r in read_cells(a.cells):
-        f = r.get("atlas_file")
-        if f and r.get("target") in a.collections and (ROOT / f).is_file() and f not in done:
-            files[f] = r
-    for f, r in files.items():
-        rec = {"key": r["key"], "method": r["method"], "preset": r["preset"], "target": r["target"],
-               "seed": r["seed"], "atlas_file": f, "commit": git_commit(), "machine": {**machine(), "threads": a.threads},
-               "started_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-               "load_before": list(os.getloadavg())}
-        rec.update(dense_gaps(SurfaceAtlas.load(ROOT / f), seed=r["seed"]))
-        rec["load_after"] = list(os.getloadavg())
-        with open(a.out, "a") as fh:
-            fh.write(json.dumps(rec) + "\n")
-        print(json.dumps({k: rec[k] for k in ("key", "gap_in_to_rec", "gap_rec_to_in", "gap_floor")}), flush=True)
+    measure_kept_atlases(lambda atlas, r: dense_gaps(atlas, seed=r["seed"]), cells=a.cells, out=a.out,
+                         collections=a.collections, threads=a.threads,
+                         show=("gap_in_to_rec", "gap_rec_to_in", "gap_floor"))
     return 0
 
 

@@ -26,9 +26,6 @@ coloured by ``error`` (two views, one row per atlas).
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
-import json
-import os
 import sys
 from pathlib import Path
 
@@ -37,7 +34,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
-from benchmarks.atlas_benchmark import DATA, RESULTS, git_commit, machine, read_cells  # noqa: E402
+from benchmarks.atlas_benchmark import DATA, RESULTS, measure_kept_atlases  # noqa: E402
 
 
 def keypoint_errors(atlas, keypoints: list[np.ndarray], *, seed: int = 0) -> dict:
@@ -123,30 +120,16 @@ def main(argv=None) -> int:
         print(error_picture(a.atlases, a.picture, data=a.data))
         return 0
     from neuralatlas.atlas.evaluate import read_atlas_keypoints
-    from neuralatlas.atlas.result import SurfaceAtlas
 
-    done = set()
-    if a.out.is_file():
-        done = {json.loads(line)["atlas_file"] for line in a.out.read_text().splitlines() if line.strip()}
-    files = {}
-    for r in read_cells(a.cells):
-        f = r.get("atlas_file")
-        if (f and r.get("kind") == "collection" and r.get("target") in a.collections and (ROOT / f).is_file()
-                and f not in done):
-            files[f] = r
-    for f, r in files.items():
-        rec = {"key": r["key"], "method": r["method"], "preset": r["preset"], "target": r["target"],
-               "seed": r["seed"], "atlas_file": f, "code_hash": r.get("code_hash"),
-               "table_corr_surface": r.get("correspondence_l2_surface"), "commit": git_commit(), "machine": {**machine(), "threads": a.threads},
-               "started_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-               "load_before": list(os.getloadavg())}
-        atlas = SurfaceAtlas.load(ROOT / f)
-        kps = read_atlas_keypoints(atlas, [a.data / f"{r['target']}_{k}.vts" for k in range(1, atlas.n_shapes + 1)])
-        rec.update(keypoint_errors(atlas, kps, seed=r["seed"]))
-        rec["load_after"] = list(os.getloadavg())
-        with open(a.out, "a") as fh:
-            fh.write(json.dumps(rec) + "\n")
-        print(json.dumps({k: rec[k] for k in ("key", "mean", "median", "worst", "worst_share", "rest_mean")}), flush=True)
+    def measure(atlas, r):
+        files = [a.data / f"{r['target']}_{k}.vts" for k in range(1, atlas.n_shapes + 1)]
+        return keypoint_errors(atlas, read_atlas_keypoints(atlas, files), seed=r["seed"])
+
+    measure_kept_atlases(measure, cells=a.cells, out=a.out, collections=a.collections, threads=a.threads,
+                         kinds=("collection",),
+                         extra=lambda r: {"code_hash": r.get("code_hash"),
+                                          "table_corr_surface": r.get("correspondence_l2_surface")},
+                         show=("mean", "median", "worst", "worst_share", "rest_mean"))
     return 0
 
 

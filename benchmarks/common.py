@@ -120,6 +120,9 @@ def _definitions(src: str) -> list[str]:
     except SyntaxError:
         return [src]
 
+    def docstring(node) -> bool:
+        return isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str)
+
     class _Strip(ast.NodeTransformer):
         def visit_Import(self, node):
             return None
@@ -135,10 +138,7 @@ def _definitions(src: str) -> list[str]:
 
         def _body(self, node):
             self.generic_visit(node)
-            body = node.body
-            if body and isinstance(body[0], ast.Expr) and isinstance(getattr(body[0], "value", None), ast.Constant) \
-                    and isinstance(body[0].value.value, str):
-                body = body[1:]
+            body = node.body[1:] if node.body and docstring(node.body[0]) else node.body
             node.body = body or [ast.Pass()]
             return node
 
@@ -146,10 +146,7 @@ def _definitions(src: str) -> list[str]:
 
     out = []
     for i, node in enumerate(tree.body):
-        if i == 0 and isinstance(node, ast.Expr) and isinstance(getattr(node, "value", None), ast.Constant) \
-                and isinstance(node.value.value, str):
-            continue
-        if isinstance(node, (ast.Import, ast.ImportFrom)):
+        if i == 0 and docstring(node):
             continue
         targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) else []
         if targets and all(isinstance(t, ast.Name) and t.id in _UNMEASURED_NAMES for t in targets):
