@@ -17,9 +17,9 @@ def _render_panels(n: int, window: tuple[int, int], draw) -> np.ndarray:
     """Offscreen pyvista screenshot (H, W, 3) of ``n`` side-by-side viewports; ``draw(plotter, k)`` fills viewport k."""
     import pyvista as pv
 
-    from .preview import _prefer_egl_without_display
+    from .offscreen import prefer_egl_without_display
 
-    with _prefer_egl_without_display():
+    with prefer_egl_without_display():
         pl = pv.Plotter(off_screen=True, shape=(1, n), window_size=window, border=False)
     try:
         for k in range(n):

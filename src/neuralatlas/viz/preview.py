@@ -14,21 +14,19 @@ and works without them.
 """
 from __future__ import annotations
 
-import contextlib
-import ctypes.util
 import logging
 import os
 import pathlib
-import sys
 import tempfile
 import time
-from typing import Any, Iterator, Optional, Sequence, Tuple, Union
+from typing import Any, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
 from neuralatlas.errors import MeshError, NeuralAtlasError, ParameterizationError
 
-from .cameras import VIEW_ANGLE, preview_cameras
+from .checker import checker_image, texture_frame
+from .offscreen import BACKGROUND, SEAM_RGB, render_textured_views
 
 __all__ = ["render_parameterization_preview"]
 
@@ -36,10 +34,6 @@ logger = logging.getLogger(__name__)
 
 _BOUNDARIES = ("circle", "square", "free")
 
-#: Light grey used behind both panels (RGB in [0, 1]).
-_BACKGROUND = (0.93, 0.93, 0.94)
-#: Seam / boundary colour; deliberately far from every checker colour.
-_SEAM_RGB = (0.86, 0.08, 0.08)
 #: Most faces for which the UV wireframe is still drawn, per pixel of panel.
 _WIREFRAME_FACES_PER_PIXEL = 1.0 / 40.0
 
@@ -127,35 +121,6 @@ def _check_options(boundary: str, checker_squares: int, size: Sequence[int]) -> 
 
 
 # ----------------------------------------------------------------------------
-# checkerboard
-# ----------------------------------------------------------------------------
-def _checker_image(n_squares: int, cmap: Any) -> np.ndarray:
-    """Checker texture, ``H by W by 3`` uint8, row 0 at ``v = 0`` (origin lower).
-
-    Dark cells take their hue from ``u`` (the colormap) and get brighter with
-    ``v``; light cells are a pale tint of the same colour, so the pattern is
-    readable and the orientation of the layout is visible.
-    """
-    px = int(np.clip(2048 // n_squares, 4, 64))
-    centres = (np.arange(n_squares) + 0.5) / n_squares  # cell centres in [0, 1]
-    hue = np.asarray(cmap(0.08 + 0.84 * centres))[:, :3]  # (n, 3) colour per u-column
-    shade = 0.62 + 0.38 * centres  # brightness per v-row
-    dark = shade[:, None, None] * hue[None, :, :]  # (v, u, 3)
-    light = 0.72 + 0.28 * dark
-    parity = (np.arange(n_squares)[:, None] + np.arange(n_squares)[None, :]) % 2 == 0
-    cells = np.where(parity[:, :, None], dark, light)
-    img = np.repeat(np.repeat(cells, px, axis=0), px, axis=1)
-    return np.ascontiguousarray(np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8))
-
-
-def _texture_frame(UV: np.ndarray) -> Tuple[np.ndarray, float]:
-    """Lower-left corner and side of the square that holds the UV bounding box."""
-    lo = UV.min(axis=0)
-    side = float(np.max(UV.max(axis=0) - lo))
-    return lo, side
-
-
-# ----------------------------------------------------------------------------
 # boundary loops
 # ----------------------------------------------------------------------------
 def _boundary_loops(F: np.ndarray) -> Tuple[list, bool]:
@@ -193,121 +158,6 @@ def _boundary_loops(F: np.ndarray) -> Tuple[list, bool]:
 # ----------------------------------------------------------------------------
 # the panels
 # ----------------------------------------------------------------------------
-@contextlib.contextmanager
-def _prefer_egl_without_display() -> Iterator[None]:
-    """Let VTK pick EGL directly when there is no X display and EGL loads.
-
-    Without this VTK first tries X, logs "bad X server connection" and only
-    then falls back to EGL.  The environment is restored on exit; the window
-    class is chosen when the render window is created, inside this block.
-    """
-    change = (
-        sys.platform.startswith("linux")
-        and not os.environ.get("DISPLAY")
-        and "VTK_DEFAULT_OPENGL_WINDOW" not in os.environ
-        and ctypes.util.find_library("EGL") is not None
-    )
-    if change:
-        os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = "vtkEGLRenderWindow"
-    try:
-        yield
-    finally:
-        if change:
-            os.environ.pop("VTK_DEFAULT_OPENGL_WINDOW", None)
-
-
-def _render_3d(
-    V: np.ndarray,
-    F: np.ndarray,
-    tcoords: np.ndarray,
-    texture_img: np.ndarray,
-    E: np.ndarray,
-    window: Tuple[int, int],
-    supersample: int = 2,
-) -> Tuple[list, list]:
-    """Offscreen pyvista renders of the textured mesh from the front and the seam side.
-
-    Returns ``(images, labels)``: one ``H by W by 3`` uint8 image per view
-    (each ``window`` pixels) and the views' names.  Both views are drawn in one
-    render window (two viewports), ``supersample`` times larger (lines
-    included) and box-filtered down, which anti-aliases edges, seam and
-    texture alike.
-    """
-    pv = _require("pyvista")
-    ss = max(1, int(supersample))
-    width, height = int(window[0]), int(window[1])
-    views = preview_cameras(V, F, E, width / max(height, 1))
-
-    faces = np.empty((F.shape[0], 4), dtype=np.int64)
-    faces[:, 0] = 3
-    faces[:, 1:] = F
-    mesh = pv.PolyData(V, faces.ravel())
-    mesh.active_texture_coordinates = tcoords.astype(np.float32)
-
-    texture = pv.Texture(texture_img[::-1])  # pyvista puts numpy row 0 at the top
-    texture.interpolate = True
-    texture.mipmap = True
-
-    diag = float(np.linalg.norm(np.ptp(V, axis=0))) or 1.0
-    used = np.unique(E) if len(E) else None
-    if used is not None:
-        # Build the lines explicitly: pv.PolyData(points) alone would also
-        # add a vertex cell per point.
-        cells = np.empty((len(E), 3), dtype=np.int64)
-        cells[:, 0] = 2
-        cells[:, 1:] = np.searchsorted(used, E)
-        cells = cells.ravel()
-
-    n = len(views)
-    with _prefer_egl_without_display():
-        plotter = pv.Plotter(off_screen=True, window_size=[n * width * ss, height * ss], shape=(1, n), border=False)
-    try:
-        plotter.set_background(_BACKGROUND)
-        for i, (_, position, focal, view_up) in enumerate(views):
-            plotter.subplot(0, i)
-            plotter.add_mesh(
-                mesh,
-                texture=texture,
-                smooth_shading=True,
-                ambient=0.25,
-                diffuse=0.8,
-                specular=0.08,
-                specular_power=20.0,
-                reset_camera=False,
-            )
-            cam = plotter.camera
-            cam.view_angle = VIEW_ANGLE
-            cam.focal_point = tuple(focal)
-            cam.position = tuple(position)
-            cam.up = tuple(view_up)
-            plotter.renderer.reset_camera_clipping_range()
-            if used is not None:
-                # Lift the seam a hair towards this view's eye so that it wins
-                # the depth test against the surface it lies on (no global VTK
-                # state touched).
-                to_eye = np.asarray(position, dtype=np.float64)[None, :] - V[used]
-                to_eye /= np.maximum(np.linalg.norm(to_eye, axis=1, keepdims=True), 1e-300)
-                seam = pv.PolyData(V[used] + 2e-3 * diag * to_eye, lines=cells)
-                plotter.add_mesh(
-                    seam,
-                    color=_SEAM_RGB,
-                    line_width=ss * max(2.5, min(width, height) / 150.0),
-                    lighting=False,
-                    reset_camera=False,
-                )
-                plotter.renderer.reset_camera_clipping_range()
-        img = np.asarray(plotter.screenshot(return_img=True))
-    finally:
-        plotter.close()
-    img = img[..., :3].astype(np.float32)
-    if ss > 1:
-        h, w = (img.shape[0] // ss) * ss, (img.shape[1] // ss) * ss
-        img = img[:h, :w].reshape(h // ss, ss, w // ss, ss, 3).mean(axis=(1, 3))
-    img = np.clip(img + 0.5, 0, 255).astype(np.uint8)
-    step = img.shape[1] // n
-    return [np.ascontiguousarray(img[:, i * step:(i + 1) * step]) for i in range(n)], [v[0] for v in views]
-
-
 def _draw_uv(
     ax: Any,
     F: np.ndarray,
@@ -359,7 +209,7 @@ def _draw_uv(
 
     for loop in loops:
         pts = UV[np.append(loop, loop[0])]
-        ax.plot(pts[:, 0], pts[:, 1], color=_SEAM_RGB, linewidth=1.8, solid_joinstyle="round", zorder=3)
+        ax.plot(pts[:, 0], pts[:, 1], color=SEAM_RGB, linewidth=1.8, solid_joinstyle="round", zorder=3)
 
     xmin, ymin = UV.min(axis=0)
     xmax, ymax = UV.max(axis=0)
@@ -455,8 +305,8 @@ def render_parameterization_preview(
     from matplotlib.figure import Figure
     import matplotlib as mpl
 
-    texture_img = _checker_image(n_squares, mpl.colormaps["viridis"])
-    lo, side = _texture_frame(UV)
+    texture_img = checker_image(n_squares, mpl.colormaps["viridis"])
+    lo, side = texture_frame(UV)
     tcoords = (UV - lo) / side  # in [0, 1] x [0, aspect], squares stay square
 
     dpi = 100.0
@@ -467,10 +317,10 @@ def render_parameterization_preview(
     panel_h = height - title_px
 
     t1 = time.perf_counter()
-    shots, labels = _render_3d(V, F, tcoords, texture_img, E, (view_w, panel_h - caption_px))
+    shots, labels = render_textured_views(V, F, tcoords, texture_img, E, (view_w, panel_h - caption_px))
     t2 = time.perf_counter()
 
-    fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi, facecolor=_BACKGROUND)
+    fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi, facecolor=BACKGROUND)
     FigureCanvasAgg(fig)
 
     fs = max(7.0, min(11.0, height / 60.0))
@@ -491,7 +341,7 @@ def render_parameterization_preview(
             (panel_h - caption_px - 1.5 * margin) / height,
         )
     )
-    ax_uv.set_facecolor(_BACKGROUND)
+    ax_uv.set_facecolor(BACKGROUND)
     _draw_uv(ax_uv, F, UV, texture_img, lo, side, boundary, float((width - panel_w) * panel_h))
 
     # Thin dividers (fainter between the two 3D views) and captions.
@@ -514,7 +364,7 @@ def render_parameterization_preview(
     tmp_path = pathlib.Path(tmp.name)
     try:
         with tmp:
-            fig.savefig(tmp, format="png", dpi=dpi, facecolor=_BACKGROUND)
+            fig.savefig(tmp, format="png", dpi=dpi, facecolor=BACKGROUND)
         os.chmod(tmp_path, 0o644)
         os.replace(tmp_path, out)
     except BaseException:

@@ -138,7 +138,7 @@ def _scene_zip(V: np.ndarray, F: np.ndarray, *, scalars: np.ndarray | None, uv: 
     """
     import pyvista as pv
 
-    from .preview import _prefer_egl_without_display
+    from .offscreen import prefer_egl_without_display
 
     info: dict = {}
     V = np.asarray(V, dtype=np.float32)  # half the bytes of float64; plenty for a view
@@ -169,7 +169,7 @@ def _scene_zip(V: np.ndarray, F: np.ndarray, *, scalars: np.ndarray | None, uv: 
         kwargs.update(scalars="rgb", rgb=True)
     else:
         kwargs.update(color=(0.82, 0.84, 0.88))
-    with _prefer_egl_without_display():
+    with prefer_egl_without_display():
         pl = pv.Plotter(off_screen=True, window_size=(640, 480))
     try:
         pl.set_background(background)

@@ -149,10 +149,10 @@ def _checker_view(rep: Report, heading: str, V, F, UV, *, frame: Optional[tuple]
     """
     import matplotlib as mpl
 
-    from .preview import _checker_image, _texture_frame
+    from .checker import checker_image, texture_frame
 
-    lo, side = frame if frame is not None else _texture_frame(UV)
-    rep.add_mesh(heading, V, F, uv=(np.asarray(UV) - lo) / side, texture=_checker_image(squares, mpl.colormaps["viridis"]),
+    lo, side = frame if frame is not None else texture_frame(UV)
+    rep.add_mesh(heading, V, F, uv=(np.asarray(UV) - lo) / side, texture=checker_image(squares, mpl.colormaps["viridis"]),
                  **kw)
 
 
