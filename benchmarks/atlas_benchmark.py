@@ -261,18 +261,22 @@ def git_commit() -> Optional[str]:
 
 
 def measure_kept_atlases(measure, *, cells: Path, out: Path, collections: Iterable[str], threads: int,
-                         kinds: Optional[Iterable[str]] = None, extra=None, show: Iterable[str] = ()) -> int:
+                         kinds: Optional[Iterable[str]] = None, extra=None, show: Iterable[str] = (),
+                         needs: Iterable[str] = ()) -> int:
     """Append ``measure(atlas, cell)`` for every kept atlas of ``cells`` not yet in ``out``; returns how many.
 
     A cell counts when its ``atlas_file`` exists under the checkout, its ``target`` is in ``collections``
     and (given ``kinds``) its ``kind`` is one of them. Each record of ``out`` is the cell's key, method,
     preset, target, seed and atlas file, ``extra(cell)`` if given, commit, machine, threads, start and
     load before and after, and the dict ``measure`` returns; ``show`` names the keys printed per atlas.
+    A record of ``out`` that lacks one of ``needs`` (a field added since) does not count as done: the
+    atlas is measured again and its new record appended, so readers take an atlas's last record.
     Used by the probes that need no training (``atlas_dense_gaps.py``, ``atlas_keypoint_errors.py``).
     """
     from neuralatlas.atlas.result import SurfaceAtlas
 
-    done = {r["atlas_file"] for r in read_cells(out)}
+    needs = tuple(needs)
+    done = {r["atlas_file"] for r in read_cells(out) if all(k in r for k in needs)}
     todo = {}
     for r in read_cells(cells):
         f = r.get("atlas_file")

@@ -19,8 +19,13 @@ keypoint k (in the .vts order)
 
 and the summaries ``mean`` (the table's ``corr. surf.``), ``median`` over all pairs and keypoints,
 ``worst_share`` (the share of the summed per-keypoint error carried by the worst quarter of the
-keypoints) and ``rest_mean`` (the mean error of the other three quarters). Atlases already measured
-there are skipped. ``--picture`` draws each given atlas's shape 0 (grey samples) with its keypoints
+keypoints) and ``rest_mean`` (the mean error of the other three quarters). Per ordered pair of shapes
+(n by n, zero diagonal): ``pair_error[i][j]``, the mean error of the keypoints of shape i sent to shape j,
+``pair_error_worst[i][j]`` the same over the worst quarter only, and ``pose_gap[i][j]``, how far the
+two shapes' keypoint sets are from a rigid motion of each other (:func:`pose_gap`; symmetric), so a
+reader can see whether the error follows the difference in pose. Atlases already measured there are
+skipped, unless their record lacks a field added since (``pair_error``): then a new record is
+appended, and the last record of an atlas is its current one. ``--picture`` draws each given atlas's shape 0 (grey samples) with its keypoints
 coloured by ``error`` (two views, one row per atlas).
 """
 from __future__ import annotations
@@ -37,16 +42,32 @@ sys.path.insert(0, str(ROOT))
 from benchmarks.atlas_benchmark import DATA, RESULTS, measure_kept_atlases  # noqa: E402
 
 
+def pose_gap(P: np.ndarray, Q: np.ndarray) -> float:
+    """How far two keypoint sets P, Q (K, 3) are from a rigid motion of each other (×10⁻²).
+
+    The root mean square of |R p_k + t − q_k| for the best rotation R and translation t (Kabsch, no
+    reflection, no scaling): 0 for a rigid motion, and for shapes of one class in normalised coordinates
+    a measure of how differently they are posed. Symmetric in P and Q.
+    """
+    P, Q = np.asarray(P, dtype=np.float64), np.asarray(Q, dtype=np.float64)
+    A, B = P - P.mean(axis=0), Q - Q.mean(axis=0)
+    U, _, Vt = np.linalg.svd(A.T @ B)
+    d = np.sign(np.linalg.det(U @ Vt))
+    R = (U @ np.diag([1.0, 1.0, d]) @ Vt).T                     # rotation taking A onto B
+    return float(100.0 * np.sqrt(np.mean(np.sum((A @ R.T - B) ** 2, axis=1))))
+
+
 def keypoint_errors(atlas, keypoints: list[np.ndarray], *, seed: int = 0) -> dict:
     """Per-keypoint transfer errors of a collection atlas; ``keypoints``: one (K, 3) array per shape, normalised.
 
-    Returns ``error`` (K,) and ``confused`` (K,) as lists, ``mean``, ``median``, ``worst_share``, ``rest_mean``
-    and ``pairs`` (the number of ordered pairs); see the module docstring.
+    Returns ``error`` (K,) and ``confused`` (K,) as lists, ``mean``, ``median``, ``worst_share``, ``rest_mean``,
+    ``pairs`` (the number of ordered pairs), and the n by n lists ``pair_error``, ``pair_error_worst`` and
+    ``pose_gap``; see the module docstring.
     """
     from neuralatlas.atlas.evaluate import snap_to_surface
 
     n, K = atlas.n_shapes, keypoints[0].shape[0]
-    E, C = [], np.zeros(K, dtype=int)
+    E, C, ij = [], np.zeros(K, dtype=int), []
     for i in range(n):
         for j in range(n):
             if i == j:
@@ -55,12 +76,18 @@ def keypoint_errors(atlas, keypoints: list[np.ndarray], *, seed: int = 0) -> dic
             D = np.linalg.norm(q[:, None, :] - keypoints[j][None, :, :], axis=2)     # (K, K): q_k to every p_l
             E.append(100.0 * D[np.arange(K), np.arange(K)])
             C += D.argmin(axis=1) != np.arange(K)
+            ij.append((i, j))
     E = np.asarray(E)
     w = E.mean(axis=0)
     worst = np.argsort(w)[::-1][:max(1, K // 4)]
+    pair, pair_worst, gap = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
+    for (i, j), e in zip(ij, E):
+        pair[i, j], pair_worst[i, j] = e.mean(), e[worst].mean()
+        gap[i, j] = pose_gap(keypoints[i], keypoints[j])
     return {"error": w.round(3).tolist(), "confused": C.tolist(), "pairs": len(E), "mean": float(E.mean()),
             "median": float(np.median(E)), "worst": sorted(worst.tolist()), "worst_share": float(w[worst].sum() / w.sum()),
-            "rest_mean": float(np.delete(w, worst).mean())}
+            "rest_mean": float(np.delete(w, worst).mean()), "pair_error": pair.round(3).tolist(),
+            "pair_error_worst": pair_worst.round(3).tolist(), "pose_gap": gap.round(3).tolist()}
 
 
 def error_picture(paths: list[Path], out: Path, *, data: Path = DATA, vmax: float = 30.0) -> Path:
@@ -129,7 +156,7 @@ def main(argv=None) -> int:
                          kinds=("collection",),
                          extra=lambda r: {"code_hash": r.get("code_hash"),
                                           "table_corr_surface": r.get("correspondence_l2_surface")},
-                         show=("mean", "median", "worst", "worst_share", "rest_mean"))
+                         show=("mean", "median", "worst", "worst_share", "rest_mean"), needs=("pair_error",))
     return 0
 
 

@@ -63,3 +63,73 @@ def test_keypoint_errors_match_a_loop_and_count_a_swap_as_confused():
     assert sorted(got["worst"]) == [0, 1]           # the worst quarter of 8 keypoints: the swapped pair
     assert got["worst_share"] == pytest.approx(2 * d01 / (2 * d01 + 30.0), abs=1e-4)
     assert got["rest_mean"] == pytest.approx(30.0 / 6, abs=1e-4)
+
+
+def test_pair_errors_match_a_loop_and_rigid_copies_have_no_pose_gap():
+    rng = np.random.default_rng(1)
+    P = rng.normal(size=(8, 3))
+    at = _Atlas(P, np.array([0.0, 0.2, 0.0]))
+    got = keypoint_errors(at, at.kps)
+    pair = np.asarray(got["pair_error"])
+    worst = got["worst"]
+    for i in range(3):
+        assert pair[i, i] == 0.0
+        for j in range(3):
+            if i != j:
+                e = 100 * np.linalg.norm(at.correspond(i, j, at.kps[i]) - at.kps[j], axis=1)
+                assert pair[i, j] == pytest.approx(e.mean(), abs=1e-3)
+                assert got["pair_error_worst"][i][j] == pytest.approx(e[worst].mean(), abs=1e-3)
+    # the three shapes are rigid motions of one keypoint set
+    np.testing.assert_allclose(got["pose_gap"], 0.0, atol=1e-3)
+
+
+def test_pose_gap_against_scipys_alignment_and_blind_to_rigid_motions():
+    from scipy.spatial.transform import Rotation
+
+    from benchmarks.atlas_keypoint_errors import pose_gap
+
+    rng = np.random.default_rng(2)
+    P = rng.normal(size=(12, 3))
+    Q = P + 0.1 * rng.normal(size=P.shape)                     # another pose
+    A, B = P - P.mean(axis=0), Q - Q.mean(axis=0)
+    _, rssd = Rotation.align_vectors(B, A)                       # best rotation of A onto B, root sum of squares
+    ref = 100 * rssd / np.sqrt(len(P))
+    assert pose_gap(P, Q) == pytest.approx(ref, rel=1e-6)
+    assert pose_gap(Q, P) == pytest.approx(ref, rel=1e-6)
+    R = Rotation.random(random_state=3).as_matrix()
+    assert pose_gap(P @ R.T + [1.0, -2.0, 3.0], Q) == pytest.approx(ref, rel=1e-6)
+    assert pose_gap(P, P @ R.T + 5.0) == pytest.approx(0.0, abs=1e-9)
+    # a mirror image is not a rigid motion
+    assert pose_gap(P, P * [-1.0, 1.0, 1.0]) > 10.0
+
+
+def test_kept_atlases_with_a_record_lacking_a_needed_field_are_measured_again(tmp_path, monkeypatch):
+    import json
+
+    import neuralatlas.atlas.result as result
+    from benchmarks.atlas_benchmark import measure_kept_atlases, read_cells
+
+    files = [tmp_path / f"a{k}.atlas.npz" for k in range(3)]
+    for f in files:
+        f.write_bytes(b"")
+    cells = tmp_path / "cells.jsonl"
+    cells.write_text("".join(json.dumps({"key": f"collection/teddy/full/fast/1800s/seed{k}", "kind": "collection",
+                                         "target": "teddy", "method": "full", "preset": "fast", "seed": k,
+                                         "atlas_file": str(f)}) + "\n" for k, f in enumerate(files)))
+    out = tmp_path / "out.jsonl"
+    out.write_text(json.dumps({"atlas_file": str(files[0]), "old": 1}) + "\n"                  # lacks "new"
+                   + json.dumps({"atlas_file": str(files[1]), "old": 1, "new": 2}) + "\n")     # complete
+    monkeypatch.setattr(result.SurfaceAtlas, "load", staticmethod(lambda p: str(p)))
+    seen = []
+
+    def measure(atlas, r):
+        seen.append(atlas)
+        return {"old": 1, "new": 3}
+
+    assert measure_kept_atlases(measure, cells=cells, out=out, collections=["teddy"], threads=1,
+                                needs=("new",)) == 2
+    assert sorted(seen) == sorted([str(files[0]), str(files[2])])
+    last = {r["atlas_file"]: r for r in read_cells(out)}
+    assert last[str(files[0])]["new"] == 3 and last[str(files[1])]["new"] == 2 and last[str(files[2])]["new"] == 3
+    # without needs, every atlas with any record counts as done
+    assert measure_kept_atlases(measure, cells=cells, out=out, collections=["teddy"], threads=1) == 0
