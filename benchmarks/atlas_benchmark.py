@@ -323,7 +323,7 @@ def run_one(spec: dict) -> dict:
     import torch
 
     torch.set_num_threads(spec["threads"])
-    from neuralatlas.atlas import atlas_config, evaluate_atlas, fit_atlas, read_shape
+    from neuralatlas.atlas import atlas_config, fit_atlas, read_shape
 
     shapes = [read_shape(p) for p in spec["shapes"]]
     cfg = atlas_config(spec["preset"], spec["method"], budget_s=spec["budget"], **spec.get("overrides", {}))

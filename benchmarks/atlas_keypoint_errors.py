@@ -22,9 +22,10 @@ and the summaries ``mean`` (the table's ``corr. surf.``), ``median`` over all pa
 keypoints) and ``rest_mean`` (the mean error of the other three quarters). Per ordered pair of shapes
 (n by n, zero diagonal): ``pair_error[i][j]``, the mean error of the keypoints of shape i sent to shape j,
 ``pair_error_worst[i][j]`` the same over the worst quarter only, and ``pose_gap[i][j]``, how far the
-two shapes' keypoint sets are from a rigid motion of each other (:func:`pose_gap`; symmetric), so a
-reader can see whether the error follows the difference in pose. Atlases already measured there are
-skipped, unless their record lacks a field added since (``pair_error``): then a new record is
+two shapes' keypoint sets are from a rigid motion of each other (:func:`pose_gap`; symmetric), and
+``pair_pose_corr``, the Pearson correlation of ``pair_error`` with ``pose_gap`` over the n(n − 1) ordered
+pairs (None when either is constant), so a reader can see whether the error follows the difference in pose. Atlases already measured there are
+skipped, unless their record lacks a field added since (``pair_pose_corr``): then a new record is
 appended, and the last record of an atlas is its current one. ``--picture`` draws each given atlas's shape 0 (grey samples) with its keypoints
 coloured by ``error`` (two views, one row per atlas).
 """
@@ -61,8 +62,8 @@ def keypoint_errors(atlas, keypoints: list[np.ndarray], *, seed: int = 0) -> dic
     """Per-keypoint transfer errors of a collection atlas; ``keypoints``: one (K, 3) array per shape, normalised.
 
     Returns ``error`` (K,) and ``confused`` (K,) as lists, ``mean``, ``median``, ``worst_share``, ``rest_mean``,
-    ``pairs`` (the number of ordered pairs), and the n by n lists ``pair_error``, ``pair_error_worst`` and
-    ``pose_gap``; see the module docstring.
+    ``pairs`` (the number of ordered pairs), the n by n lists ``pair_error``, ``pair_error_worst`` and
+    ``pose_gap``, and ``pair_pose_corr``; see the module docstring.
     """
     from neuralatlas.atlas.evaluate import snap_to_surface
 
@@ -84,10 +85,14 @@ def keypoint_errors(atlas, keypoints: list[np.ndarray], *, seed: int = 0) -> dic
     for (i, j), e in zip(ij, E):
         pair[i, j], pair_worst[i, j] = e.mean(), e[worst].mean()
         gap[i, j] = pose_gap(keypoints[i], keypoints[j])
+    off = ~np.eye(n, dtype=bool)
+    x, y = gap[off], pair[off]
+    corr = float(np.corrcoef(x, y)[0, 1]) if x.std() > 1e-12 and y.std() > 1e-12 else None
     return {"error": w.round(3).tolist(), "confused": C.tolist(), "pairs": len(E), "mean": float(E.mean()),
             "median": float(np.median(E)), "worst": sorted(worst.tolist()), "worst_share": float(w[worst].sum() / w.sum()),
             "rest_mean": float(np.delete(w, worst).mean()), "pair_error": pair.round(3).tolist(),
-            "pair_error_worst": pair_worst.round(3).tolist(), "pose_gap": gap.round(3).tolist()}
+            "pair_error_worst": pair_worst.round(3).tolist(), "pose_gap": gap.round(3).tolist(),
+            "pair_pose_corr": corr}
 
 
 def error_picture(paths: list[Path], out: Path, *, data: Path = DATA, vmax: float = 30.0) -> Path:
@@ -156,7 +161,8 @@ def main(argv=None) -> int:
                          kinds=("collection",),
                          extra=lambda r: {"code_hash": r.get("code_hash"),
                                           "table_corr_surface": r.get("correspondence_l2_surface")},
-                         show=("mean", "median", "worst", "worst_share", "rest_mean"), needs=("pair_error",))
+                         show=("mean", "median", "worst", "worst_share", "rest_mean", "pair_pose_corr"),
+                         needs=("pair_pose_corr",))
     return 0
 
 

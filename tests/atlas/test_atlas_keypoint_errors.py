@@ -79,8 +79,47 @@ def test_pair_errors_match_a_loop_and_rigid_copies_have_no_pose_gap():
                 e = 100 * np.linalg.norm(at.correspond(i, j, at.kps[i]) - at.kps[j], axis=1)
                 assert pair[i, j] == pytest.approx(e.mean(), abs=1e-3)
                 assert got["pair_error_worst"][i][j] == pytest.approx(e[worst].mean(), abs=1e-3)
-    # the three shapes are rigid motions of one keypoint set
+    # the three shapes are rigid motions of one keypoint set: no pose gap, so no correlation either
     np.testing.assert_allclose(got["pose_gap"], 0.0, atol=1e-3)
+    assert got["pair_pose_corr"] is None
+
+
+class _PosedAtlas:
+    """Three shapes of one keypoint set, shape s with its last two keypoints moved by s·0.3 (another pose);
+    a keypoint of shape i lands at its partner on shape j plus an offset of length err[i, j] (×10⁻²)."""
+
+    def __init__(self, P, err):
+        self.kps = []
+        for s in range(3):
+            kp = P.copy()
+            kp[-2:] += 0.3 * s * np.array([1.0, 0.5, 0.0])
+            self.kps.append(kp)
+        self.shapes = [_Cloud(np.r_[kp, kp + [0.0, 0.0, 1.0]]) for kp in self.kps]
+        self.err, self.n_shapes = err, 3
+
+    def correspond(self, i, j, points, *, seed=0):
+        return self.kps[j] + [self.err[i, j] / 100, 0.0, 0.0]
+
+
+def test_pair_pose_correlation_against_numpy_over_the_ordered_pairs():
+    from benchmarks.atlas_keypoint_errors import pose_gap
+
+    P = np.random.default_rng(4).normal(size=(6, 3)) * 3.0
+    err = np.array([[0.0, 2.0, 7.0], [3.0, 0.0, 4.0], [9.0, 1.0, 0.0]])
+    at = _PosedAtlas(P, err)
+    with pytest.MonkeyPatch.context() as mp:        # no snapping: the offsets stay as given
+        import neuralatlas.atlas.evaluate as ev
+        mp.setattr(ev, "snap_to_surface", lambda shape, q: q)
+        got = keypoint_errors(at, at.kps)
+    np.testing.assert_allclose(got["pair_error"], err, atol=1e-3)
+    gaps, errs = [], []
+    for i in range(3):
+        for j in range(3):
+            if i != j:
+                gaps.append(pose_gap(at.kps[i], at.kps[j]))
+                errs.append(err[i, j])
+    assert got["pair_pose_corr"] == pytest.approx(np.corrcoef(gaps, errs)[0, 1], abs=1e-6)
+    assert gaps[0] > 0 and gaps[1] > gaps[0]        # shape 2 is further from shape 0 than shape 1 is
 
 
 def test_pose_gap_against_scipys_alignment_and_blind_to_rigid_motions():
