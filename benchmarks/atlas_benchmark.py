@@ -549,9 +549,35 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
                                                                            "normal_emd")]
         vals += ["–"] * (4 if kind == "collection" else 0) + ["", "", ""]
         lines += ["| " + " | ".join(vals) + " |", ""]
+        slow = slow_cells([by_row[k] for k in rows])
+        if slow:
+            lines += slow + [""]
         if kind == "collection":
             lines += targets(sel, fl, current_hash=current_hash) + [""]
     return "\n".join(lines) + "\n"
+
+
+def slow_cells(rows: list[list[dict]], *, ratio: float = 1.4) -> list[str]:
+    """Lines naming the cells that took over ``ratio`` times their row's median seconds per step.
+
+    The budget is wall-clock, so a cell on a slower machine (or beside other work) trains fewer steps than
+    the other seeds of its row; ``rows``: the records of each row of one table (rows of one cell are skipped).
+    """
+    import numpy as np
+
+    out = []
+    for rs in rows:
+        sps = [(r, r.get("seconds_per_step")) for r in rs if r.get("seconds_per_step")]
+        if len(sps) < 2:
+            continue
+        med = float(np.median([v for _, v in sps]))
+        for r, v in sps:
+            if v > ratio * med:
+                out.append(f"- Slow cell: `{r['method']}`/{preset_label(r)} seed {r['seed']} took {v:.3f} s per step "
+                           f"against its row's median {med:.3f} ({r.get('steps')} steps, started "
+                           f"{r.get('started_utc', '?')}): the same wall-clock budget bought "
+                           f"{100 * med / v:.0f} % of the row's steps.")
+    return out
 
 
 def targets(sel: list[dict], floor: dict, *, current_hash: Optional[str] = None) -> list[str]:

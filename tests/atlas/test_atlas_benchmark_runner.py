@@ -250,3 +250,16 @@ def test_a_kept_atlas_evaluates_as_the_trained_one(tmp_path):
     ev = evaluate_atlas(atlas, keypoints=kps, seed=0, points=150)
     for k in b.METRICS:
         assert (again[k] is None and ev[k] is None) or abs(again[k] - ev[k]) <= 1e-6 * max(1.0, abs(ev[k])), k
+
+
+def test_a_cell_with_far_more_seconds_per_step_than_its_row_is_named_under_the_table():
+    b = _bench()
+    rows = [[{"method": "full", "preset": "fast", "seed": k, "seconds_per_step": v, "steps": int(1800 / v),
+              "started_utc": f"day{k}"} for k, v in enumerate([0.36, 0.36, 0.36, 0.72])],
+            [{"method": "atlasnet-1", "preset": "fast", "seed": 0, "seconds_per_step": 0.9}],     # one cell: no median
+            [{"method": "phi", "preset": "fast", "seed": k, "seconds_per_step": v} for k, v in enumerate([0.2, 0.27])]]
+    got = b.slow_cells(rows)
+    assert len(got) == 1                      # 0.27 is 1.17 x its row's median 0.235: not slow
+    assert "`full`/fast seed 3" in got[0] and "0.720 s per step" in got[0] and "median 0.360" in got[0]
+    assert "50 % of the row's steps" in got[0] and "day3" in got[0]
+    assert b.slow_cells(rows, ratio=1.1) == got + [b.slow_cells([rows[2]], ratio=1.1)[0]]
