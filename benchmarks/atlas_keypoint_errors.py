@@ -24,10 +24,11 @@ keypoints) and ``rest_mean`` (the mean error of the other three quarters). Per o
 ``pair_error_worst[i][j]`` the same over the worst quarter only, and ``pose_gap[i][j]``, how far the
 two shapes' keypoint sets are from a rigid motion of each other (:func:`pose_gap`; symmetric), and
 ``pair_pose_corr``, the Pearson correlation of ``pair_error`` with ``pose_gap`` over the n(n − 1) ordered
-pairs (None when either is constant), so a reader can see whether the error follows the difference in pose. Atlases already measured there are
-skipped, unless their record lacks a field added since (``pair_pose_corr``): then a new record is
-appended, and the last record of an atlas is its current one. ``--picture`` draws each given atlas's shape 0 (grey samples) with its keypoints
-coloured by ``error`` (two views, one row per atlas).
+pairs (None when either is constant), so a reader can see whether the error follows the difference
+in pose. Atlases already measured there are skipped, unless their record lacks a field added since
+(``pair_pose_corr``): then a new record is appended, and the last record of an atlas is its current
+one. ``--picture`` draws each given atlas's shape 0 (grey samples) with its keypoints coloured by
+``error`` (two views, one row per atlas).
 """
 from __future__ import annotations
 
