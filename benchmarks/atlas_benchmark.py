@@ -148,6 +148,7 @@ MEASURED = ("__init__.py", "domain.py", "inputs.py", "losses.py", "model.py", "r
             "train.py", "distributed.py")
 EVALUATION = ("evaluate.py",)
 _HASH_AT: dict = {}
+_HAS_COMMIT: dict = {}
 
 
 def code_tokens(src: bytes) -> bytes:
@@ -219,12 +220,21 @@ def _sources_hash(modules: tuple, package: Path, commit: Optional[str]) -> str:
 def record_hash(rec: dict) -> Optional[str]:
     """The code hash a record measured: from its commit when that was clean, else the stored one."""
     c = rec.get("commit")
-    if c and not c.endswith("+dirty") and len(c) == 40:
+    if c and not c.endswith("+dirty") and len(c) == 40 and _has_commit(c):
         try:
             return code_hash(commit=c)
         except (OSError, ValueError):
             pass
     return rec.get("code_hash")
+
+
+def _has_commit(commit: str) -> bool:
+    """Whether ``commit`` is in this repository (a commit that never landed, or a shallow clone's
+    missing history, is not: its sources cannot be read, so the record's stored hash stands)."""
+    if commit not in _HAS_COMMIT:
+        p = subprocess.run(["git", "-C", str(ROOT), "cat-file", "-e", f"{commit}^{{commit}}"], capture_output=True)
+        _HAS_COMMIT[commit] = p.returncode == 0
+    return _HAS_COMMIT[commit]
 
 
 def machine() -> dict:

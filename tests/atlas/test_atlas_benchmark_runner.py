@@ -32,6 +32,17 @@ def test_code_hash_of_a_clean_commit_is_the_hash_of_its_files():
     assert b.record_hash({"commit": "x" * 39 + "+dirty", "code_hash": "abc"}) == "abc"
 
 
+def test_a_record_of_a_commit_not_in_the_repository_keeps_its_stored_hash():
+    """A commit that never landed cannot be read back: the record's own code_hash decides, and a
+    record of the current code stays current (not re-run because its commit is unknown)."""
+    b = _bench()
+    rec = {"commit": "0123456789abcdef" * 2 + "01234567", "code_hash": b.code_hash()}
+    assert not b._has_commit(rec["commit"])
+    assert b.record_hash(rec) == b.code_hash()
+    assert b.is_current(rec, b.code_hash())
+    assert not b.is_current({**rec, "code_hash": "0" * 16}, b.code_hash())
+
+
 def test_an_evaluation_change_leaves_the_training_hash_alone(tmp_path):
     """evaluate.py is hashed apart: editing it changes eval_hash only; editing a training module changes code_hash."""
     import shutil
