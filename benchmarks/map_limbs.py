@@ -34,7 +34,6 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import json
-import os
 import sys
 import tempfile
 from pathlib import Path
@@ -135,7 +134,8 @@ def cell_means(V, F, sd, K) -> dict:
                      "excess": round(float(ex[lab == k].sum() / ex.sum()), 4)} for k in range(len(K))}
 
 
-def _uncut(surface):
+def uncut_mesh(surface):
+    """The uncut mesh of a prepared surface: V (#V, 3) at each cleaned vertex, F (#F, 3) on them."""
     n = int(surface.J.max()) + 1
     U = np.zeros((n, 3))
     U[surface.J] = surface.V
@@ -158,7 +158,7 @@ def split(args) -> dict:
     for side in ("src", "tgt"):
         obj, vts = mb.PAIRS["ant"][side]
         s = na.prepare(obj, cut_through=mb._subset(vts, cut, tmp / f"{side}.vts"))
-        U, F = _uncut(s)
+        U, F = uncut_mesh(s)
         K = s.vmap[_keypoint_rows(vts)]
         D, a = geodesics(U, F, K)
         shapes.append((U, F, K, D, a, np.unique(s.cut_edges)))
