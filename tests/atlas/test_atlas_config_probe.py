@@ -57,3 +57,30 @@ def test_dense_gaps_are_the_floor_for_a_complete_reconstruction_and_see_a_missin
     assert cap == pytest.approx(0.3573, abs=1e-4)
     assert cut["gap_in_to_rec"] == pytest.approx(25.0 * cap + 0.75 * full["gap_floor"], rel=0.02)
     assert cut["gap_rec_to_in"] == pytest.approx(full["gap_rec_to_in"], rel=0.1)
+
+
+def test_frozen_codes_keep_the_codes_and_train_the_networks_then_restore_the_class():
+    """--fixed-codes (the released code's training): inside the block the codes of a short collection fit
+    stay at the values a fit from the same seed starts with, while the networks move; after it, a fit
+    steps the codes again."""
+    import torch
+
+    from benchmarks.atlas_config_probe import frozen_codes
+    from meshes import sphere
+    from neuralatlas.atlas import atlas_config, fit_atlas, shape_from_arrays
+    from neuralatlas.atlas.model import AtlasModel
+    from neuralatlas.atlas.train import _spec
+
+    V, F = sphere(2)
+    shapes = [shape_from_arrays(V=V, F=F, name="a"), shape_from_arrays(V=V * [1, 1.3, 0.8], F=F, name="b")]
+    cfg = atlas_config("fast", "full", steps=5, points=100, components=100, hidden=16, layers=2, latent_dim=6,
+                       pool=800)
+    start = fit_atlas(shapes, atlas_config("fast", "full", steps=0, points=100, components=100, hidden=16,
+                                           layers=2, latent_dim=6, pool=800), seed=2).model
+    with frozen_codes():
+        fixed = fit_atlas(shapes, cfg, seed=2).model
+    free = fit_atlas(shapes, cfg, seed=2).model
+    assert torch.equal(fixed.codes_phi, start.codes_phi) and torch.equal(fixed.codes_psi, start.codes_psi)
+    assert not all(torch.allclose(p, q) for p, q in zip(fixed.phis[0].parameters(), start.phis[0].parameters()))
+    assert not torch.allclose(free.codes_phi, start.codes_phi)
+    assert AtlasModel(_spec(cfg, 2)).codes_phi.requires_grad
