@@ -218,7 +218,8 @@ def _sources_hash(modules: tuple, package: Path, commit: Optional[str]) -> str:
 
 
 def record_hash(rec: dict) -> Optional[str]:
-    """The code hash a record measured: from its commit when that was clean, else the stored one."""
+    """The code hash a record measured: from its commit when that was clean and is in this repository,
+    else the stored one."""
     c = rec.get("commit")
     if c and not c.endswith("+dirty") and len(c) == 40 and _has_commit(c):
         try:
@@ -232,8 +233,12 @@ def _has_commit(commit: str) -> bool:
     """Whether ``commit`` is in this repository (a commit that never landed, or a shallow clone's
     missing history, is not: its sources cannot be read, so the record's stored hash stands)."""
     if commit not in _HAS_COMMIT:
-        p = subprocess.run(["git", "-C", str(ROOT), "cat-file", "-e", f"{commit}^{{commit}}"], capture_output=True)
-        _HAS_COMMIT[commit] = p.returncode == 0
+        try:
+            p = subprocess.run(["git", "-C", str(ROOT), "cat-file", "-e", f"{commit}^{{commit}}"],
+                               capture_output=True)
+            _HAS_COMMIT[commit] = p.returncode == 0
+        except OSError:  # no git
+            _HAS_COMMIT[commit] = False
     return _HAS_COMMIT[commit]
 
 

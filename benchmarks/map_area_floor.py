@@ -1,6 +1,6 @@
 """How much of a map's distortion is area the two shapes do not share: a floor from keypoint regions (issue 14).
 
-    .venv/bin/python benchmarks/map_area_floor.py [PAIR] [--run-cell | --images benchmarks/cache/area_floor/PAIR_fast.npz]
+    .venv/bin/python benchmarks/map_area_floor.py [PAIR] [--run-cell | --images benchmarks/cache/area_floor/PAIR_fast.npz | --plot]
 
 The symmetric Dirichlet of a face factors exactly into an area part and a conformal part: with J = σ₁σ₂ the
 face's area ratio and K = (σ₁/σ₂ + σ₂/σ₁)/2 ≥ 1 its conformal distortion,
@@ -11,10 +11,12 @@ so SD − 4 = [2(J + 1/J) − 4] + 2(K − 1)(J + 1/J): the *area excess* (what 
 ratios pays) plus the *conformal excess*. Since x + 1/x is convex, a map that sends a region of source area a
 (unit-area shapes) onto a region of target area b pays at least the region's share a · 2(b/a + a/b) of the
 mean SD, whatever it does inside it. Summed over regions that correspond, that is a floor on the mean SD of
-every map that keeps them: the *region floor*. The regions here are the geodesic Voronoi cells (edge-graph
+every map that keeps them (sends region i onto region i, without folds or overlaps, so that its image has
+area share bᵢ): the *region floor*, a lower bound that no map need reach. The regions here are the geodesic Voronoi cells (edge-graph
 distances) of every keypoint row of the pair's files, constraints and held-out points alike, on each shape at
 unit area; they correspond only as far as the keypoints do, so the floor is an estimate of what the area
-mismatch alone costs, not a bound on every map.
+mismatch alone costs, not a bound on every map (the delivered cow → spot map does not keep the cells: the
+tail end's cell takes 1.6 % of its image, where spot's cell there holds 10.2 % of spot).
 
 For the limbs (``LIMB_TIPS``: the cow's hooves and tail end) a second estimate, the *tube floor*: the limb as a
 tube from its tip to where its circumference first triples (:func:`tube_length`), mapped onto the target's
@@ -24,8 +26,11 @@ target tube's length), beside the map's own mean SD on the source tube.
 With ``--run-cell`` the map table's ``fast`` cell of the pair is run again (300 s, fits cached; the package
 untouched), its vertex images and metrics kept in ``benchmarks/cache/area_floor/`` (``--images`` reads them
 back), and the delivered vertex map's mean SD split into its area and conformal excess, over the whole surface
-and per region, with the area each source region's image takes on the target beside the target region's own. One record is appended to
-``benchmarks/results/map_trials.jsonl`` (commit, code tree, machine, load before and after).
+and per region, with the share of the map's image area that each source region's image takes
+(``image_share``: of the image, not of the target, so overlaps and uncovered parts do not show in it) beside the
+target region's own share. With ``--run-cell`` or ``--images`` one record is appended to
+``benchmarks/results/map_trials.jsonl`` (commit, code tree, machine, load before and after); ``--plot`` draws
+the picture from the last cow → spot record and appends nothing.
 """
 from __future__ import annotations
 
@@ -72,7 +77,8 @@ def region_floor_terms(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def region_floor(a: np.ndarray, b: np.ndarray) -> float:
-    """Σᵢ aᵢ · 2(bᵢ/aᵢ + aᵢ/bᵢ): the least mean SD of a map sending region i (area share aᵢ) onto region i (bᵢ).
+    """Σᵢ aᵢ · 2(bᵢ/aᵢ + aᵢ/bᵢ): a lower bound on the mean SD of a map sending region i (area share aᵢ) onto
+    region i (bᵢ) without folds or overlaps (a bound, not always reached).
 
     ``a``, ``b``: (R,) area shares of the regions on the source and the target, each summing to 1. Equals 4
     when the shares agree; a region empty on one side only makes it infinite. Why it is a floor: per face
@@ -171,7 +177,8 @@ def analyse(pair: str, images: Path | None) -> dict:
         out["tubes"] = tube_floors(pair, Vs, Fs, Ks, Vt, Ft, Kt)
         return out
     z = np.load(images)
-    if z["V"].shape != Vs.shape or not np.allclose(z["V"] / np.sqrt(face_areas(z["V"], Fs).sum()), Vs):
+    if (z["V"].shape != Vs.shape or z["F"].shape != Fs.shape or not np.array_equal(z["F"], Fs)
+            or not np.allclose(z["V"] / np.sqrt(face_areas(z["V"], Fs).sum()), Vs)):
         raise SystemExit(f"{images}: the images are of another source mesh than the cached fits'")
     Vi = z["X"] / np.sqrt(area_t)
     d = split_distortion(Vs, Fs, Vi)

@@ -5,11 +5,15 @@
 The vertex stage of the ``fast`` map moves every vertex of the source's cut mesh by Adam on its own gradient,
 each vertex's step in units of its smallest image altitude. Such steps are local: on cow → spot the cow's tail
 tube ends at a mean SD of 35 against a tube floor of 16 (``benchmarks/map_area_floor.py``), and the image of
-the tail end's cell takes 1.6 % of spot's area against the 3.3 % it has on the cow, a configuration that only a coordinated move of the
+the tail end's cell takes 1.6 % of the map's image area against the 3.3 % it has on the cow, a configuration that only a coordinated move of the
 tail and the rump around it would leave. Here, for the first ``--seconds`` of the stage, the gradient of the
 stage's variables is replaced by its Sobolev smoothing S g = (I + α L)⁻¹ g (L the combinatorial graph
 Laplacian of the source's cut mesh, α in squared edge hops: the gradient is spread over about √α rings) before
-Adam's step, so neighbouring vertices move together; after that the stage runs unchanged. Everything else is
+Adam's step; after that the stage runs unchanged. What it is and is not: the stage's variables are each
+vertex's displacement in units of its smallest image altitude, so the smoothing acts on the gradient in those
+units, and Adam then rescales every coordinate on its own: the steps are correlated over the rings, not a
+Sobolev gradient step of the energy in Ω_T. The factorisation of I + αL is made inside the smoothing window
+and the stage's budget (about a second on the cow), as it was for the records. Everything else is
 the table's ``fast`` cell (:func:`benchmarks.map_benchmark.run_cell`, its cached fits, keypoints and
 evaluation outside the clock); the package is patched in this process only. One record is appended to
 ``benchmarks/results/map_trials.jsonl`` (commit, machine, load before and after).
