@@ -34,7 +34,8 @@ from typing import Optional
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from benchmarks.atlas_benchmark import METRICS, git_commit, machine  # noqa: E402
+from benchmarks.atlas_benchmark import METRICS  # noqa: E402
+from benchmarks.atlas_provenance import git_commit, machine  # noqa: E402
 from benchmarks.common import DATA  # noqa: E402
 
 

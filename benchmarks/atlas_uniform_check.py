@@ -18,7 +18,7 @@ import torch
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
-from benchmarks.atlas_benchmark import git_commit, machine  # noqa: E402
+from benchmarks.atlas_provenance import git_commit, machine  # noqa: E402
 
 
 def main(argv=None) -> int:

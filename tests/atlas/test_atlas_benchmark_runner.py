@@ -1,9 +1,15 @@
 """The resumable Table 1 runner (benchmarks/atlas_benchmark.py): skips finished cells, renders partial files."""
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
+
+
+sys.path.insert(0, str(ROOT))
+from benchmarks import atlas_provenance as prov  # noqa: E402
+from benchmarks import atlas_table as tab  # noqa: E402
 
 
 def _bench():
@@ -27,44 +33,40 @@ def _fake_child(calls):
 
 
 def test_code_hash_of_a_clean_commit_is_the_hash_of_its_files():
-    b = _bench()
-    assert b.code_hash(commit="HEAD") == b.code_hash() or b.git_commit().endswith("+dirty")
-    assert b.record_hash({"commit": "x" * 39 + "+dirty", "code_hash": "abc"}) == "abc"
+    assert prov.code_hash(commit="HEAD") == prov.code_hash() or prov.git_commit().endswith("+dirty")
+    assert prov.record_hash({"commit": "x" * 39 + "+dirty", "code_hash": "abc"}) == "abc"
 
 
 def test_a_record_of_a_commit_not_in_the_repository_keeps_its_stored_hash():
     """A commit that never landed cannot be read back: the record's own code_hash decides, and a
     record of the current code stays current (not re-run because its commit is unknown)."""
-    b = _bench()
-    rec = {"commit": "0123456789abcdef" * 2 + "01234567", "code_hash": b.code_hash()}
-    assert not b._has_commit(rec["commit"])
-    assert b.record_hash(rec) == b.code_hash()
-    assert b.is_current(rec, b.code_hash())
-    assert not b.is_current({**rec, "code_hash": "0" * 16}, b.code_hash())
+    rec = {"commit": "0123456789abcdef" * 2 + "01234567", "code_hash": prov.code_hash()}
+    assert not prov._has_commit(rec["commit"])
+    assert prov.record_hash(rec) == prov.code_hash()
+    assert prov.is_current(rec, prov.code_hash())
+    assert not prov.is_current({**rec, "code_hash": "0" * 16}, prov.code_hash())
 
 
 def test_an_evaluation_change_leaves_the_training_hash_alone(tmp_path):
     """evaluate.py is hashed apart: editing it changes eval_hash only; editing a training module changes code_hash."""
     import shutil
 
-    b = _bench()
     pkg = tmp_path / "atlas"
-    shutil.copytree(b.PACKAGE, pkg)
-    train0, eval0 = b.code_hash(pkg), b.eval_hash(pkg)
-    assert (train0, eval0) == (b.code_hash(), b.eval_hash())
+    shutil.copytree(prov.PACKAGE, pkg)
+    train0, eval0 = prov.code_hash(pkg), prov.eval_hash(pkg)
+    assert (train0, eval0) == (prov.code_hash(), prov.eval_hash())
     with open(pkg / "evaluate.py", "a") as f:
         f.write("\nNEW_METRIC = 1\n")
-    assert b.code_hash(pkg) == train0 and b.eval_hash(pkg) != eval0
+    assert prov.code_hash(pkg) == train0 and prov.eval_hash(pkg) != eval0
     # comments, docstrings and layout do not count; code does
     src = (pkg / "losses.py").read_text()
     (pkg / "losses.py").write_text(src.replace('"""', '"""Reworded. ', 1) + "\n\n# a comment\n")
-    assert b.code_hash(pkg) == train0
+    assert prov.code_hash(pkg) == train0
     (pkg / "losses.py").write_text(src + "\nNEW_LOSS = 1\n")
-    assert b.code_hash(pkg) != train0
+    assert prov.code_hash(pkg) != train0
 
 
 def test_code_tokens_drop_docstrings_and_comments_and_keep_every_other_string():
-    b = _bench()
     a = b'''"""doc"""
 import x  # c
 def f(a):
@@ -72,12 +74,12 @@ def f(a):
     s = "kept"
     return a + 1
 '''
-    assert b.code_tokens(a) == b.code_tokens(a.replace(b"doc", b"other doc").replace(b"# c", b"# d"))
-    assert b.code_tokens(a) == b.code_tokens(a.replace(b"    return", b"\n    return"))  # layout
-    assert b.code_tokens(a) != b.code_tokens(a.replace(b'"kept"', b'"kept2"'))
-    assert b.code_tokens(a) != b.code_tokens(a.replace(b"a + 1", b"a + 2"))
+    assert prov.code_tokens(a) == prov.code_tokens(a.replace(b"doc", b"other doc").replace(b"# c", b"# d"))
+    assert prov.code_tokens(a) == prov.code_tokens(a.replace(b"    return", b"\n    return"))  # layout
+    assert prov.code_tokens(a) != prov.code_tokens(a.replace(b'"kept"', b'"kept2"'))
+    assert prov.code_tokens(a) != prov.code_tokens(a.replace(b"a + 1", b"a + 2"))
     broken = b'x = """never closed\n'  # does not tokenize: hashed as it is
-    assert b.code_tokens(broken) == broken
+    assert prov.code_tokens(broken) == broken
 
 
 def test_plan_puts_the_first_priority_cells_first():
@@ -167,7 +169,7 @@ def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monk
     assert "`full` | fast+eq6 | 1 |" in md
     # a code change makes cells stale: they run again
     real = b.code_hash
-    monkeypatch.setattr(b, "code_hash", lambda package=b.PACKAGE, commit=None: real(commit=commit) if commit
+    monkeypatch.setattr(b, "code_hash", lambda package=prov.PACKAGE, commit=None: real(commit=commit) if commit
                         else "changed")
     n = len(calls)
     assert b.main(args + ["--limit", "1"]) == 0
@@ -264,13 +266,12 @@ def test_a_kept_atlas_evaluates_as_the_trained_one(tmp_path):
 
 
 def test_a_cell_with_far_more_seconds_per_step_than_its_row_is_named_under_the_table():
-    b = _bench()
     rows = [[{"method": "full", "preset": "fast", "seed": k, "seconds_per_step": v, "steps": int(1800 / v),
               "started_utc": f"day{k}"} for k, v in enumerate([0.36, 0.36, 0.36, 0.72])],
             [{"method": "atlasnet-1", "preset": "fast", "seed": 0, "seconds_per_step": 0.9}],     # one cell: no median
             [{"method": "phi", "preset": "fast", "seed": k, "seconds_per_step": v} for k, v in enumerate([0.2, 0.27])]]
-    got = b.slow_cells(rows)
+    got = tab.slow_cells(rows)
     assert len(got) == 1                      # 0.27 is 1.17 x its row's median 0.235: not slow
     assert "`full`/fast seed 3" in got[0] and "0.720 s per step" in got[0] and "median 0.360" in got[0]
     assert "50 % of the row's steps" in got[0] and "day3" in got[0]
-    assert b.slow_cells(rows, ratio=1.1) == got + [b.slow_cells([rows[2]], ratio=1.1)[0]]
+    assert tab.slow_cells(rows, ratio=1.1) == got + [tab.slow_cells([rows[2]], ratio=1.1)[0]]

@@ -1,0 +1,166 @@
+"""Provenance of the Table 1 cells (benchmarks/atlas_benchmark.py): which code a cell measured, and where.
+
+A cell's record carries the git commit, a SHA-256 of the atlas modules that determine the trained atlas
+(:data:`MEASURED`, :func:`code_hash`) and of the evaluation (:data:`EVALUATION`, :func:`eval_hash`), each
+over the modules' code tokens (:func:`code_tokens`: comments, docstrings and layout do not count), and the
+machine (:func:`machine`). :func:`record_hash` reads a record's hash back from its commit when that was clean
+and is in this repository, else from the record itself; :func:`is_current` compares it with the code now.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import os
+import platform
+import subprocess
+from pathlib import Path
+from typing import Optional
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = ROOT / "src" / "neuralatlas" / "atlas"
+
+__all__ = ["MEASURED", "EVALUATION", "code_tokens", "code_hash", "eval_hash", "record_hash", "is_current",
+           "machine", "git_commit"]
+
+#: the modules whose code determines the trained atlas (report.py and mesh.py draw pictures only;
+#: evaluate.py is hashed on its own, :data:`EVALUATION`)
+MEASURED = ("__init__.py", "domain.py", "inputs.py", "losses.py", "model.py", "result.py",
+            "train.py", "distributed.py")
+
+
+EVALUATION = ("evaluate.py",)
+
+
+_HASH_AT: dict = {}
+
+
+_HAS_COMMIT: dict = {}
+
+
+def code_tokens(src: bytes) -> bytes:
+    """A module's code without its comments, docstrings and layout: what the hash covers.
+
+    The tokens of ``src`` (``tokenize``) minus comments, blank lines and statements that are only a
+    string literal (docstrings), indentation as INDENT/DEDENT whatever its width; so a reworded
+    docstring or comment leaves a cell current and any change to the code does not. A source that
+    does not tokenize is taken as it is.
+    """
+    import io
+    import tokenize
+
+    skip = {tokenize.COMMENT, tokenize.NL, tokenize.ENCODING}
+    try:
+        toks = [t for t in tokenize.tokenize(io.BytesIO(src).readline) if t.type not in skip]
+    except (tokenize.TokenError, SyntaxError, IndentationError):
+        return src
+    starts = {tokenize.NEWLINE, tokenize.INDENT, tokenize.DEDENT}
+    out, i = [], 0
+    while i < len(toks):
+        t = toks[i]
+        if t.type == tokenize.STRING and (i == 0 or toks[i - 1].type in starts):
+            j = i
+            while j < len(toks) and toks[j].type == tokenize.STRING:
+                j += 1
+            if j == len(toks) or toks[j].type in (tokenize.NEWLINE, tokenize.ENDMARKER):
+                i = j  # a statement that is only a string literal: a docstring
+                continue
+        out.append(f"{t.type}:{'' if t.type == tokenize.INDENT else t.string}")
+        i += 1
+    return "\n".join(out).encode()
+
+
+def code_hash(package: Path = PACKAGE, *, commit: Optional[str] = None) -> str:
+    """SHA-256 (16 hex digits) over the measured atlas modules (:data:`MEASURED`, name and
+    :func:`code_tokens` of the content: docstrings and comments do not count).
+
+    With ``commit``, the sources as committed there (``git show``), so a record made at a clean
+    commit can be checked against the current code whatever hash definition it was written with.
+    """
+    return _sources_hash(MEASURED, package, commit)
+
+
+def eval_hash(package: Path = PACKAGE, *, commit: Optional[str] = None) -> str:
+    """The same hash over the evaluation code (:data:`EVALUATION`); recorded, never a reason to re-run."""
+    return _sources_hash(EVALUATION, package, commit)
+
+
+def _sources_hash(modules: tuple, package: Path, commit: Optional[str]) -> str:
+    if commit is not None:
+        if (commit, modules) not in _HASH_AT:
+            h = hashlib.sha256()
+            rel = package.relative_to(ROOT)
+            for name in modules:
+                p = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:{rel / name}"], capture_output=True)
+                if p.returncode == 0:
+                    h.update(name.encode() + b"\0" + code_tokens(p.stdout) + b"\0")
+            _HASH_AT[(commit, modules)] = h.hexdigest()[:16]
+        return _HASH_AT[(commit, modules)]
+    h = hashlib.sha256()
+    for name in modules:
+        f = package / name
+        if f.is_file():
+            h.update(name.encode() + b"\0" + code_tokens(f.read_bytes()) + b"\0")
+    return h.hexdigest()[:16]
+
+
+def record_hash(rec: dict) -> Optional[str]:
+    """The code hash a record measured: from its commit when that was clean and is in this repository,
+    else the stored one."""
+    c = rec.get("commit")
+    if c and not c.endswith("+dirty") and len(c) == 40 and _has_commit(c):
+        try:
+            return code_hash(commit=c)
+        except (OSError, ValueError):
+            pass
+    return rec.get("code_hash")
+
+
+def _has_commit(commit: str) -> bool:
+    """Whether ``commit`` is in this repository (a commit that never landed, or a shallow clone's
+    missing history, is not: its sources cannot be read, so the record's stored hash stands)."""
+    if commit not in _HAS_COMMIT:
+        try:
+            p = subprocess.run(["git", "-C", str(ROOT), "cat-file", "-e", f"{commit}^{{commit}}"],
+                               capture_output=True)
+            _HAS_COMMIT[commit] = p.returncode == 0
+        except OSError:  # no git
+            _HAS_COMMIT[commit] = False
+    return _HAS_COMMIT[commit]
+
+
+def machine() -> dict:
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        import torch
+
+        tv = torch.__version__
+    except ImportError:  # pragma: no cover
+        tv = None
+    return {"cpu": cpu, "cores": os.cpu_count(), "torch": tv, "python": platform.python_version()}
+
+
+def _utc_now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def git_commit() -> Optional[str]:
+    try:
+        out = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True)
+        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--", *(
+                                   f"src/neuralatlas/atlas/{m}" for m in MEASURED + EVALUATION)],
+                               capture_output=True, text=True).stdout.strip()
+        return out.stdout.strip() + ("+dirty" if dirty else "") if out.returncode == 0 else None
+    except OSError:
+        return None
+
+
+def is_current(r: dict, current_hash: Optional[str]) -> bool:
+    """Whether record ``r`` was measured on the code of ``current_hash`` (always, without a hash)."""
+    return current_hash is None or record_hash(r) == current_hash
