@@ -26,10 +26,8 @@ balanced each disk got).
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
 import json
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -38,7 +36,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
-from benchmarks.map_preset_trial import KEEP  # noqa: E402  (the metrics a trial record keeps)
+from benchmarks.map_preset_trial import OUT, trial_cell  # noqa: E402
 
 
 def signed_areas(UV: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -197,8 +195,9 @@ def as_module(start: BalancedStart, base):
     return Start()
 
 
-def patch_vertex_stage(gamma: float, auto: bool, log: dict) -> None:
-    """Make the vertex stage start from the balanced map (or add it to the candidates with ``auto``)."""
+def patch_vertex_stage(gamma: float, auto: bool, log: dict) -> dict:
+    """Make the vertex stage start from the balanced map (or add it to the candidates with ``auto``); returns
+    ``log``, which the stage fills (how balanced each disk got, the seconds it took)."""
     import neuralatlas.maps.refine as refine
 
     real = refine.refine_vertex_map
@@ -219,6 +218,7 @@ def patch_vertex_stage(gamma: float, auto: bool, log: dict) -> None:
         return real(m, src, tgt, P, Q, cfg, alternatives=(), name="balanced", **kw)
 
     refine.refine_vertex_map = refine_vertex_map
+    return log
 
 
 def main(argv=None) -> int:
@@ -229,42 +229,21 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline", action="store_true", help="the unchanged cell on the same fits")
     ap.add_argument("--budget", type=float, default=300.0)
     ap.add_argument("--note", default="")
-    ap.add_argument("--out", type=Path, default=HERE / "results" / "map_trials.jsonl")
+    ap.add_argument("--out", type=Path, default=OUT)
     a = ap.parse_args(argv)
-    import torch
-
-    torch.set_num_threads(1)
-    import benchmarks.map_benchmark as mb
-    from benchmarks.common import git_record, load_average, machine_record
-
-    mb.CACHE.mkdir(parents=True, exist_ok=True)
-    mb._fitted(a.pair, 60.0)   # the table's fits, made and cached first if missing (outside the record)
-    cache = Path(tempfile.mkdtemp(prefix="map_balanced_"))   # the cell's per-face output stays out of the table's cache
-    for f in [*mb.CACHE.glob("*_src_*.npz"), *mb.CACHE.glob("*_tgt_*.npz")]:
-        (cache / f.name).symlink_to(f)
-    mb.CACHE = cache
-    log: dict = {}
-    if not a.baseline:
-        patch_vertex_stage(a.gamma, a.auto, log)
     what = "the unchanged cell (baseline)" if a.baseline else f"gamma {a.gamma:g}{', auto' if a.auto else ''}"
-    rec = {"trial": f"benchmarks/map_authalic_start.py (issue 14): vertex stage from an area-balanced start; "
-                    f"{what}; {a.note}",
-           "pair": a.pair, "method": "fast", "budget_s": a.budget,
-           **({} if a.baseline else {"gamma": a.gamma, "auto": a.auto}), **git_record(mb.CODE_PATHS),
-           "machine": machine_record(),
-           "started_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-           "load_before": load_average()}
-    row = mb.run_cell(a.pair, "fast", a.budget, 60.0)
-    rec.update({"iterations": row["iterations"], "train_seconds": row["train_seconds"],
-                "metrics": {k: row["metrics"].get(k) for k in KEEP}, **log, "load_after": load_average()})
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    with open(a.out, "a") as f:
-        f.write(json.dumps(rec) + "\n")
+    rec = trial_cell(a.pair, "fast", a.budget, out=a.out,
+                     fields={} if a.baseline else {"gamma": a.gamma, "auto": a.auto},
+                     patch=None if a.baseline else (lambda src, tgt: patch_vertex_stage(a.gamma, a.auto, {})),
+                     code_paths=["benchmarks/map_authalic_start.py"],
+                     trial=f"benchmarks/map_authalic_start.py (issue 14): vertex stage from an area-balanced start; "
+                           f"{what}; {a.note}")
     m = rec["metrics"]
     print(json.dumps({"pair": a.pair, "what": what, "vm_sd_mean": m.get("vm_sd_mean"),
                       "vm_sd_median": m.get("vm_sd_median"), "vm_sd_p99": m.get("vm_sd_p99"),
                       "flipped": m.get("vm_flipped_area"), "heldout": m.get("heldout_keypoint_error_rel"),
-                      "start": (m.get("vertex_start") or {}).get("map"), **{k: log[k] for k in log}}))
+                      "start": (m.get("vertex_start") or {}).get("map"),
+                      **{k: rec[k] for k in ("balance_src", "balance_tgt", "balance_seconds") if k in rec}}))
     return 0
 
 

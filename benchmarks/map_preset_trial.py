@@ -17,12 +17,56 @@ import json
 import sys
 import tempfile
 from pathlib import Path
+from typing import Callable, Optional, Sequence
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
+OUT = HERE / "results" / "map_trials.jsonl"
 KEEP = ("vm_sd_mean", "vm_sd_median", "vm_sd_p99", "vm_flipped_area", "vm_collapsed_area", "vm_coverage",
         "heldout_keypoint_error_rel", "keypoint_error_rel", "repair", "vertex_start")
+
+
+def trial_cell(pair: str, method: str = "fast", budget: float = 300.0, *, trial: str, fields: Optional[dict] = None,
+               patch: Optional[Callable] = None, log_key: Optional[str] = None, code_paths: Sequence[str] = (),
+               out: Path = OUT) -> dict:
+    """One map-table cell run as a trial, its record appended to ``out`` and returned.
+
+    The cell is :func:`benchmarks.map_benchmark.run_cell` on the table's cached fits (made first if missing,
+    outside the record), with one torch thread and a cache of its own that links the fits and the cut
+    choice (the cell writes its per-face energies into the cache, where the table's pictures come from).
+    ``patch(src, tgt) -> dict`` changes the package in this process before the cell runs; the dict it
+    returns (filled during the run) goes into the record, under ``log_key`` or merged. The record: the
+    trial's text, ``fields``, the commit and code tree of the map table's code paths plus ``code_paths``,
+    the machine, the load before and after, the iterations, training seconds and the :data:`KEEP` metrics.
+    """
+    import torch
+
+    torch.set_num_threads(1)
+    import benchmarks.map_benchmark as mb
+    from benchmarks.common import git_record, load_average, machine_record
+
+    mb.CACHE.mkdir(parents=True, exist_ok=True)
+    (src, tgt), _ = mb._fitted(pair, 60.0)
+    cache = Path(tempfile.mkdtemp(prefix="map_trial_"))
+    for f in [*mb.CACHE.glob("*_src_*.npz"), *mb.CACHE.glob("*_tgt_*.npz"), *mb.CACHE.glob("*_cutchoice_*.json")]:
+        (cache / f.name).symlink_to(f)
+    mb.CACHE = cache
+    log = patch(src, tgt) if patch is not None else {}
+    rec = {"trial": trial, "pair": pair, "method": method, "budget_s": budget, **(fields or {}),
+           **git_record([*mb.CODE_PATHS, *code_paths]), "machine": machine_record(),
+           "started_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+           "load_before": load_average()}
+    row = mb.run_cell(pair, method, budget, 60.0)
+    rec.update({"iterations": row["iterations"], "train_seconds": row["train_seconds"],
+                "metrics": {k: row["metrics"].get(k) for k in KEEP}})
+    if log:
+        rec.update({log_key: log} if log_key else log)
+    rec["load_after"] = load_average()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "a") as f:
+        f.write(json.dumps(rec) + "\n")
+    return rec
 
 
 def main(argv=None) -> int:
@@ -32,34 +76,19 @@ def main(argv=None) -> int:
     ap.add_argument("--kw", default="{}", help="JSON overrides of the pair preset")
     ap.add_argument("--budget", type=float, default=300.0)
     ap.add_argument("--note", default="")
-    ap.add_argument("--out", type=Path, default=HERE / "results" / "map_trials.jsonl")
+    ap.add_argument("--out", type=Path, default=OUT)
     a = ap.parse_args(argv)
-    import torch
-
-    torch.set_num_threads(1)
-    import benchmarks.map_benchmark as mb
-    from benchmarks.common import git_record, load_average, machine_record
-    import neuralatlas.maps.surface_to_surface as s2s
-
-    # the cell writes its per-face energies into the cache, where the table's pictures come from: give it
-    # a cache of its own that links the cached fits
-    cache = Path(tempfile.mkdtemp(prefix="map_trial_"))
-    for f in [*mb.CACHE.glob("*_src_*.npz"), *mb.CACHE.glob("*_tgt_*.npz")]:
-        (cache / f.name).symlink_to(f)
-    mb.CACHE = cache
     kw = json.loads(a.kw)
-    real = s2s.pair_preset
-    s2s.pair_preset = lambda name, **o: real(name, **{**o, **kw})
-    rec = {"trial": f"preset overrides on a table cell (issue 14), benchmarks/map_preset_trial.py; {a.note}",
-           "pair": a.pair, "method": a.method, "budget_s": a.budget, "kw": kw, **git_record(mb.CODE_PATHS),
-           "machine": machine_record(),
-           "started_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-           "load_before": load_average()}
-    row = mb.run_cell(a.pair, a.method, a.budget, 60.0)
-    rec.update({"iterations": row["iterations"], "train_seconds": row["train_seconds"],
-                "metrics": {k: row["metrics"].get(k) for k in KEEP}, "load_after": load_average()})
-    with open(a.out, "a") as f:
-        f.write(json.dumps(rec) + "\n")
+
+    def patch(src, tgt):
+        import neuralatlas.maps.surface_to_surface as s2s
+
+        real = s2s.pair_preset
+        s2s.pair_preset = lambda name, **o: real(name, **{**o, **kw})
+        return {}
+
+    rec = trial_cell(a.pair, a.method, a.budget, out=a.out, fields={"kw": kw}, patch=patch,
+                     trial=f"preset overrides on a table cell (issue 14), benchmarks/map_preset_trial.py; {a.note}")
     print(json.dumps({k: rec[k] for k in ("pair", "method", "kw", "iterations", "metrics")}))
     return 0
 

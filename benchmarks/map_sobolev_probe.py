@@ -21,10 +21,8 @@ evaluation outside the clock); the package is patched in this process only. One 
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
 import json
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -33,7 +31,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
-from benchmarks.map_preset_trial import KEEP  # noqa: E402  (the metrics a trial record keeps)
+from benchmarks.map_preset_trial import OUT, trial_cell  # noqa: E402
 
 
 def sobolev_smoother(F: np.ndarray, n: int, alpha: float):
@@ -50,8 +48,9 @@ def sobolev_smoother(F: np.ndarray, n: int, alpha: float):
     return lambda g: lu.solve(np.asarray(g, dtype=np.float64))
 
 
-def patch_vertex_stage(F: np.ndarray, alpha: float, seconds: float, log: dict) -> None:
-    """Make refine_vertex_map's guard smooth the stage's gradient for its first ``seconds``."""
+def patch_vertex_stage(F: np.ndarray, alpha: float, seconds: float, log: dict) -> dict:
+    """Make refine_vertex_map's guard smooth the stage's gradient for its first ``seconds``; returns ``log``,
+    which the stage fills (smoothed steps, vertices)."""
     import torch
 
     import neuralatlas.maps.refine as refine
@@ -76,6 +75,7 @@ def patch_vertex_stage(F: np.ndarray, alpha: float, seconds: float, log: dict) -
             log["smoothed_steps"] += 1
 
     refine.StepGuard = SmoothingGuard
+    return log
 
 
 def main(argv=None) -> int:
@@ -85,32 +85,13 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="how long (from the vertex stage's start) to smooth")
     ap.add_argument("--budget", type=float, default=300.0)
     ap.add_argument("--note", default="")
-    ap.add_argument("--out", type=Path, default=HERE / "results" / "map_trials.jsonl")
+    ap.add_argument("--out", type=Path, default=OUT)
     a = ap.parse_args(argv)
-    import torch
-
-    torch.set_num_threads(1)
-    import benchmarks.map_benchmark as mb
-    from benchmarks.common import git_record, load_average, machine_record
-
-    (src, _), _ = mb._fitted(a.pair, 60.0)  # cached fits (made here if missing, outside the map's clock)
-    cache = Path(tempfile.mkdtemp(prefix="map_sobolev_"))
-    for f in [*mb.CACHE.glob("*_src_*.npz"), *mb.CACHE.glob("*_tgt_*.npz"), *mb.CACHE.glob("*_cutchoice_*.json")]:
-        (cache / f.name).symlink_to(f)
-    mb.CACHE = cache
-    log: dict = {}
-    patch_vertex_stage(src.surface.F, a.alpha, a.seconds, log)
-    rec = {"trial": f"benchmarks/map_sobolev_probe.py (issue 14): Sobolev-smoothed vertex-stage steps; {a.note}",
-           "pair": a.pair, "method": "fast", "budget_s": a.budget, "alpha": a.alpha, "smooth_seconds": a.seconds,
-           **git_record([*mb.CODE_PATHS, "benchmarks/map_sobolev_probe.py"]), "machine": machine_record(),
-           "started_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-           "load_before": load_average()}
-    row = mb.run_cell(a.pair, "fast", a.budget, 60.0)
-    rec.update({"iterations": row["iterations"], "train_seconds": row["train_seconds"], "smoothing": log,
-                "metrics": {k: row["metrics"].get(k) for k in KEEP}, "load_after": load_average()})
-    with open(a.out, "a") as f:
-        f.write(json.dumps(rec) + "\n")
-    print(json.dumps({k: rec[k] for k in ("pair", "alpha", "smooth_seconds", "iterations", "smoothing", "metrics")}))
+    rec = trial_cell(a.pair, "fast", a.budget, out=a.out, fields={"alpha": a.alpha, "smooth_seconds": a.seconds},
+                     patch=lambda src, tgt: patch_vertex_stage(src.surface.F, a.alpha, a.seconds, {}),
+                     log_key="smoothing", code_paths=["benchmarks/map_sobolev_probe.py"],
+                     trial=f"benchmarks/map_sobolev_probe.py (issue 14): Sobolev-smoothed vertex-stage steps; {a.note}")
+    print(json.dumps({k: rec.get(k) for k in ("pair", "alpha", "smooth_seconds", "iterations", "smoothing", "metrics")}))
     return 0
 
 
