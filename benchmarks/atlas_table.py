@@ -1,6 +1,6 @@
 """The Table 1 markdown of benchmarks/atlas_benchmark.py, rendered from whatever cells exist.
 
-:func:`render` writes one table per kind and budget (mean ± std over the seeds present, with their count),
+:func:`render` writes one table per kind, target and budget (mean ± std over the seeds present, with their count),
 the sampling floor as its own row, the paper's SHREC figures beside collection rows only, cells of earlier
 code in rows of their own (:func:`row_label`), the slow cells under each table (:func:`slow_cells`) and how
 far each row is from the issue's targets (:func:`targets`).
@@ -39,7 +39,7 @@ EARLIER_CODE = ("Rows marked *(earlier code)* were trained before commit 4109e22
 
 
 def preset_label(c: dict) -> str:
-    """``fast``, or ``fast+eq6`` for a cell of a :data:`VARIANTS` entry."""
+    """``fast``, or ``fast+eq6`` for a cell of a ``VARIANTS`` entry (benchmarks/atlas_benchmark.py)."""
     return c["preset"] + (f"+{c['variant']}" if c.get("variant") else "")
 
 

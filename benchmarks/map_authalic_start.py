@@ -50,8 +50,9 @@ def balanced_uv(V: np.ndarray, F: np.ndarray, UV: np.ndarray, boundary: np.ndarr
     """UV moved (boundary fixed, no face flipped) towards face area shares t_f ∝ a_f^γ b_f^(1−γ).
 
     ``V`` (#V, 3), ``F`` (#F, 3), ``UV`` (#V, 2) a bijective disk parameterisation (counter-clockwise faces),
-    ``boundary`` the vertex ids that stay. The interior vertices minimise, by L-BFGS (``rounds`` × 20
-    iterations, strong-Wolfe line search; a step that flips a face is rejected by the search),
+    ``boundary`` the vertex ids that stay. The interior vertices minimise, by L-BFGS (``rounds`` steps of at
+    most 20 iterations each, strong-Wolfe line search; a point the search evaluates with a flipped face
+    counts as an infinite energy, so no flipped state is accepted where the search looked),
 
         E(X) = Σ_f t_f log²(s_f / t_f) + μ Σ_f t_f SD(UV_f → X_f),
 
@@ -64,7 +65,7 @@ def balanced_uv(V: np.ndarray, F: np.ndarray, UV: np.ndarray, boundary: np.ndarr
     F = np.asarray(F, dtype=np.int64)
     e1, e2 = V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]
     a = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
-    a = a / a.sum()
+    a = np.maximum(a / a.sum(), 1e-12)    # a degenerate surface face still asks for some area (log t finite)
     X0 = np.asarray(UV, dtype=np.float64)
     b0 = signed_areas(X0, F)
     if (b0 <= 0).any():
@@ -117,8 +118,8 @@ def balanced_uv(V: np.ndarray, F: np.ndarray, UV: np.ndarray, boundary: np.ndarr
     for _ in range(rounds):
         opt.step(closure)
     X = positions().detach().numpy()
-    if (signed_areas(X, F) <= 0).any():      # (the search never accepts one; kept as a guard)
-        raise RuntimeError("balanced_uv flipped a face")
+    if not np.isfinite(X).all() or (signed_areas(X, F) <= 0).any():  # a face flipped between the points searched
+        raise RuntimeError("balanced_uv flipped a face or diverged")
     e = err(X)
     info.update({"median_after": round(float(np.median(e)), 4), "p99_after": round(float(np.percentile(e, 99)), 4)})
     return X, info
@@ -138,7 +139,7 @@ class _Chart:
     def locate(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         f = np.asarray(self.find(p[:, 0], p[:, 1]), dtype=np.int64)
         out = f < 0
-        if out.any():                                    # outside (the boundary's chords): the nearest face
+        if out.any():                                    # outside (the boundary's chords): the face of the nearest centroid
             f[out] = self.tree.query(p[out], k=1)[1]
         T = self.X[self.F[f]]                            # (N, 3, 2)
         E = np.stack([T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]], axis=2)
@@ -151,7 +152,9 @@ class _Chart:
 
 
 class BalancedStart:
-    """H₀(p) = B_T⁻¹(R B_S(p)) (see the module docstring); a torch module built lazily (:func:`as_module`)."""
+    """H₀(p) = B_T⁻¹(R B_S(p)) (see the module docstring) on numpy points (N, 2); :func:`as_module` wraps it
+    as the torch module the vertex stage takes. ``Xs``, ``Xt``: the balanced uv of the source's and the
+    target's cut-mesh vertices (#Vs, 2), (#Vt, 2); ``R`` (2, 2) applied as ``y @ R.T``, as the MLP stage does."""
 
     def __init__(self, ss, ts, R: np.ndarray, Xs: np.ndarray, Xt: np.ndarray):
         self.ss, self.ts, self.R, self.Xs = ss, ts, np.asarray(R, dtype=np.float64), Xs

@@ -33,11 +33,12 @@ def trial_cell(pair: str, method: str = "fast", budget: float = 300.0, *, trial:
     """One map-table cell run as a trial, its record appended to ``out`` and returned.
 
     The cell is :func:`benchmarks.map_benchmark.run_cell` on the table's cached fits (made first if missing,
-    outside the record), with one torch thread and a cache of its own that links the fits and the cut
-    choice (the cell writes its per-face energies into the cache, where the table's pictures come from).
-    ``patch(src, tgt) -> dict`` changes the package in this process before the cell runs; the dict it
-    returns (filled during the run) goes into the record, under ``log_key`` or merged. The record: the
-    trial's text, ``fields``, the commit and code tree of the map table's code paths plus ``code_paths``,
+    outside the record, in the table's cache), with one torch thread and a cache of its own that links the
+    fits and the cut choice (the cell writes its per-face energies into the cache, where the table's
+    pictures come from; the linked cut choice is not recomputed). ``patch(src, tgt) -> dict`` changes the
+    package in this process before the cell runs; the dict it returns (filled during the run) goes into the
+    record, under ``log_key`` or merged (a key the record has already is an error). The record: the trial's
+    text, ``fields``, the commit and code tree of the map table's code paths, this harness and ``code_paths``,
     the machine, the load before and after, the iterations, training seconds and the :data:`KEEP` metrics.
     """
     import torch
@@ -54,14 +55,19 @@ def trial_cell(pair: str, method: str = "fast", budget: float = 300.0, *, trial:
     mb.CACHE = cache
     log = patch(src, tgt) if patch is not None else {}
     rec = {"trial": trial, "pair": pair, "method": method, "budget_s": budget, **(fields or {}),
-           **git_record([*mb.CODE_PATHS, *code_paths]), "machine": machine_record(),
+           **git_record([*mb.CODE_PATHS, "benchmarks/map_preset_trial.py", *code_paths]), "machine": machine_record(),
            "started_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
            "load_before": load_average()}
     row = mb.run_cell(pair, method, budget, 60.0)
     rec.update({"iterations": row["iterations"], "train_seconds": row["train_seconds"],
                 "metrics": {k: row["metrics"].get(k) for k in KEEP}})
-    if log:
-        rec.update({log_key: log} if log_key else log)
+    if log_key:
+        rec[log_key] = log
+    elif log:
+        clash = sorted(set(log) & set(rec))
+        if clash:
+            raise ValueError(f"the trial's log would overwrite record fields {clash}")
+        rec.update(log)
     rec["load_after"] = load_average()
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(out, "a") as f:

@@ -11,7 +11,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.map_authalic_start import BalancedStart, _Chart, balanced_uv, signed_areas  # noqa: E402
 
 
-def _squeezed_square(n=12):
+def _squeezed_square(n=8):
     """A flat square surface V and a parameterisation UV of it that squeezes the left half into a strip:
     u = x² (the left columns' faces get far less uv area than surface area), the boundary on the square."""
     V, F = grid_disk(n)
@@ -71,3 +71,53 @@ def test_chart_barycentrics_rebuild_the_points_and_the_start_is_the_identity_on_
     X, _ = balanced_uv(V, F, UV, bnd, gamma=1.0)
     back = BalancedStart(s, s, np.eye(2), X, X)          # B_S = B_T: the composition is the identity again
     np.testing.assert_allclose(back(p), p, atol=1e-9)
+
+
+def test_balanced_start_is_the_composition_of_the_source_map_the_rotation_and_the_inverse_target_map():
+    # target: its balanced disk is the square turned by R (applied as y @ R.T), its own uv the square; so
+    # H₀ = B_T⁻¹ ∘ R ∘ B_S sends p to B_S(p): swapping the disks or applying R.T would not
+    V, F, UV, bnd = _squeezed_square()
+    Xs, _ = balanced_uv(V, F, UV, bnd, gamma=1.0)
+    t = np.radians(90.0)
+    R = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+    s = _Surface(F, UV)
+    start = BalancedStart(s, s, R, Xs, UV @ R.T)
+    np.testing.assert_allclose(start(UV), Xs, atol=1e-9)
+    p = np.random.default_rng(1).uniform(0.02, 0.98, size=(100, 2))
+    f, b = _Chart(UV, F).locate(p)
+    np.testing.assert_allclose(start(p), (b[:, :, None] * Xs[F[f]]).sum(1), atol=1e-9)
+
+
+def test_the_patched_vertex_stage_starts_from_the_balanced_map_and_pays_for_it_out_of_its_budget(monkeypatch):
+    import torch
+
+    import neuralatlas.maps.refine as refine
+    from benchmarks.map_authalic_start import patch_vertex_stage
+
+    V, F, UV, bnd = _squeezed_square()
+
+    class Fitted:
+        def __init__(self):
+            self.surface = _Surface(F, UV)
+            self.surface.V, self.surface.boundary = V, bnd
+
+    class Base(torch.nn.Module):
+        R = torch.eye(2)
+        h = None
+
+    calls = []
+    monkeypatch.setattr(refine, "refine_vertex_map", lambda base, *a, **kw: calls.append((base, kw)) or "H")
+    base, proxy = Base(), object()
+    for auto in (False, True):
+        log = patch_vertex_stage(1.0, auto, {})
+        assert refine.refine_vertex_map(base, Fitted(), Fitted(), None, None, None, budget_s=100.0, elapsed_s=5.0,
+                                        alternatives=[("proxy", proxy)], name="mlp") == "H"
+        got, kw = calls[-1]
+        spent = log["balance_seconds"]
+        assert kw["budget_s"] == pytest.approx(100.0 - spent, abs=0.01) and kw["elapsed_s"] == pytest.approx(5.0 + spent, abs=0.01)
+        if auto:   # the unchanged base, the balanced start among the candidates
+            assert got is base and [n for n, _ in kw["alternatives"]] == ["proxy", "balanced"] and kw["name"] == "mlp"
+        else:      # the balanced start alone: B⁻¹ ∘ B on one surface, the identity
+            assert got is not base and kw["alternatives"] == () and kw["name"] == "balanced"
+            np.testing.assert_allclose(got(torch.as_tensor(UV)).numpy(), UV, atol=1e-6)
+        refine.refine_vertex_map = lambda base, *a, **kw: calls.append((base, kw)) or "H"   # unwrap for the next

@@ -101,6 +101,7 @@ def test_plan_puts_the_first_priority_cells_first():
 def _isolate(b, tmp_path, monkeypatch):
     """Kept atlases go under tmp_path (the runner stores their paths relative to ROOT)."""
     monkeypatch.setattr(b, "ROOT", tmp_path)
+    monkeypatch.setattr(prov, "ROOT", tmp_path)   # git helpers see no repository: records carry no commit
     monkeypatch.setattr(b, "ATLASES", tmp_path / "benchmarks" / "cache" / "atlas_cells")
 
 
