@@ -25,7 +25,6 @@ balanced each disk got).
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -36,7 +35,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
-from benchmarks.map_preset_trial import OUT, trial_cell  # noqa: E402
+from benchmarks.map_preset_trial import trial_cell, trial_parser  # noqa: E402
 
 
 def signed_areas(UV: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -225,14 +224,10 @@ def patch_vertex_stage(gamma: float, auto: bool, log: dict) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("pair", choices=["cow_spot", "ant", "teddy"])
+    ap = trial_parser(__doc__)
     ap.add_argument("--gamma", type=float, default=1.0)
     ap.add_argument("--auto", action="store_true", help="add the balanced start to the stage's candidates")
     ap.add_argument("--baseline", action="store_true", help="the unchanged cell on the same fits")
-    ap.add_argument("--budget", type=float, default=300.0)
-    ap.add_argument("--note", default="")
-    ap.add_argument("--out", type=Path, default=OUT)
     a = ap.parse_args(argv)
     what = "the unchanged cell (baseline)" if a.baseline else f"gamma {a.gamma:g}{', auto' if a.auto else ''}"
     rec = trial_cell(a.pair, "fast", a.budget, out=a.out,

@@ -27,6 +27,16 @@ KEEP = ("vm_sd_mean", "vm_sd_median", "vm_sd_p99", "vm_flipped_area", "vm_collap
         "heldout_keypoint_error_rel", "keypoint_error_rel", "repair", "vertex_start")
 
 
+def trial_parser(doc: str) -> argparse.ArgumentParser:
+    """The options every map probe shares: the pair, ``--budget``, ``--note``, ``--out``."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    ap.add_argument("pair", choices=["cow_spot", "ant", "teddy"])
+    ap.add_argument("--budget", type=float, default=300.0)
+    ap.add_argument("--note", default="")
+    ap.add_argument("--out", type=Path, default=OUT)
+    return ap
+
+
 def trial_cell(pair: str, method: str = "fast", budget: float = 300.0, *, trial: str, fields: Optional[dict] = None,
                patch: Optional[Callable] = None, log_key: Optional[str] = None, code_paths: Sequence[str] = (),
                out: Path = OUT) -> dict:

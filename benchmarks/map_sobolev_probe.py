@@ -20,7 +20,6 @@ evaluation outside the clock); the package is patched in this process only. One 
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -31,7 +30,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
-from benchmarks.map_preset_trial import OUT, trial_cell  # noqa: E402
+from benchmarks.map_preset_trial import trial_cell, trial_parser  # noqa: E402
 
 
 def sobolev_smoother(F: np.ndarray, n: int, alpha: float):
@@ -79,13 +78,9 @@ def patch_vertex_stage(F: np.ndarray, alpha: float, seconds: float, log: dict) -
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("pair", choices=["cow_spot", "ant", "teddy"])
+    ap = trial_parser(__doc__)
     ap.add_argument("--alpha", type=float, default=20.0)
     ap.add_argument("--seconds", type=float, default=60.0, help="how long (from the vertex stage's start) to smooth")
-    ap.add_argument("--budget", type=float, default=300.0)
-    ap.add_argument("--note", default="")
-    ap.add_argument("--out", type=Path, default=OUT)
     a = ap.parse_args(argv)
     rec = trial_cell(a.pair, "fast", a.budget, out=a.out, fields={"alpha": a.alpha, "smooth_seconds": a.seconds},
                      patch=lambda src, tgt: patch_vertex_stage(src.surface.F, a.alpha, a.seconds, {}),
