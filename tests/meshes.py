@@ -16,6 +16,25 @@ def grid_disk(n: int = 12) -> tuple[np.ndarray, np.ndarray]:
     return V, np.asarray(F, dtype=np.int64)
 
 
+def ring_disk(rings: int = 16, phase: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """The unit disk as concentric rings of points (ring k turned by phase·k), Delaunay-triangulated:
+    UV (#V, 2) and F (#F, 3), every triangle counter-clockwise."""
+    from matplotlib.tri import Triangulation
+
+    pts = [[0.0, 0.0]]
+    for k in range(1, rings + 1):
+        r = k / rings
+        n = max(6, int(2 * np.pi * r * rings))
+        t = np.arange(n) / n * 2 * np.pi + phase * k
+        pts += list(np.c_[r * np.cos(t), r * np.sin(t)])
+    UV = np.array(pts)
+    F = Triangulation(UV[:, 0], UV[:, 1]).triangles.astype(np.int64)
+    e1, e2 = UV[F[:, 1]] - UV[F[:, 0]], UV[F[:, 2]] - UV[F[:, 0]]
+    neg = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0] < 0
+    F[neg] = F[neg][:, [0, 2, 1]]
+    return UV, F
+
+
 def sphere(subdivisions: int = 3):
     import trimesh
 

@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from matplotlib.tri import Triangulation
 
+from meshes import ring_disk
 from neuralatlas.geometry.sampling import UVLocator
 from neuralatlas.metrics.inter_surface import vertex_map_face_energy
 
@@ -88,17 +88,7 @@ class _FlatDisk:
     """A flat triangulated unit disk standing for a prepared surface (V = (UV, 0), one copy per vertex)."""
 
     def __init__(self, rings=8):
-        pts = [[0.0, 0.0]]
-        for k in range(1, rings + 1):
-            r = k / rings
-            n = max(6, int(2 * np.pi * r * rings))
-            t = np.arange(n) / n * 2 * np.pi + 0.3 * k
-            pts += list(np.c_[r * np.cos(t), r * np.sin(t)])
-        self.UV = np.array(pts)
-        F = Triangulation(self.UV[:, 0], self.UV[:, 1]).triangles.astype(np.int64)
-        e1, e2 = self.UV[F[:, 1]] - self.UV[F[:, 0]], self.UV[F[:, 2]] - self.UV[F[:, 0]]
-        neg = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0] < 0
-        F[neg] = F[neg][:, [0, 2, 1]]
+        self.UV, F = ring_disk(rings, phase=0.3)
         self.F = F
         self.V = np.c_[self.UV, np.zeros(len(self.UV))]
         self.J = np.arange(len(self.UV))

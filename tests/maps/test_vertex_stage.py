@@ -2,10 +2,9 @@
 import numpy as np
 import pytest
 import torch
-from matplotlib.tri import Triangulation
 
 import neuralatlas as na
-from meshes import sphere, write_obj
+from meshes import ring_disk, sphere, write_obj
 from neuralatlas.geometry.sampling import UVLocator
 from neuralatlas.io.keypoints import read_keypoints
 from neuralatlas.maps import fit_surface_map, preset
@@ -22,14 +21,7 @@ class _Disk:
     """A triangulated unit disk with the locate_uv of a prepared surface."""
 
     def __init__(self, rings=16):
-        pts = [[0.0, 0.0]]
-        for k in range(1, rings + 1):
-            r = k / rings
-            n = max(6, int(2 * np.pi * r * rings))
-            t = np.arange(n) / n * 2 * np.pi + k
-            pts += list(np.c_[r * np.cos(t), r * np.sin(t)])
-        self.UV = np.array(pts)
-        self.F = Triangulation(self.UV[:, 0], self.UV[:, 1]).triangles.astype(np.int64)
+        self.UV, self.F = ring_disk(rings)
         self._loc = UVLocator(self.F, self.UV)
 
     def locate_uv(self, uv, snap=True):
