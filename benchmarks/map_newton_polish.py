@@ -1,6 +1,6 @@
 """Probe (issue 14, not in the package): how far the ``fast`` map's end is from a local minimum of its own energy.
 
-    .venv/bin/python benchmarks/map_newton_polish.py PAIR [--seconds 60] [--free-cut] [--budget 300] [--note TEXT]
+    .venv/bin/python benchmarks/map_newton_polish.py PAIR [--seconds 60] [--free-cut | --both] [--budget 300] [--note TEXT]
 
 The table's ``fast`` cell (:func:`benchmarks.map_benchmark.run_cell`: its cached fits, keypoints, budget and
 evaluation outside the clock) runs unchanged; when its vertex stage has finished (Adam and the local repair),
@@ -11,8 +11,8 @@ it is a probe of the stage's end, not a method at the same budget.
 The variables are the images Y_u ∈ Ω_T of the uncut source vertices (the first cut-mesh copy of each, as the
 delivered map sends it), with X_u = f_T(Y_u) on the target (f_T affine on the target face under Y_u). Held
 still: the vertices of the source's cut (they stay on ∂Ω_T, as the disk formulation requires), those of the
-keypoints' faces, and those of every *fragile* face, whose image normal is within 60° of perpendicular to
-the target's (cos < 0.5), where a tiny move can flip the face against the target. Each step:
+keypoints' faces, and those of every *fragile* face, whose image normal is more than 60° from the target's
+(cos < 0.5: every flipped face, and those near perpendicular, where a tiny move can flip the face). Each step:
 
 * the gradient of E(Y) = Σ_t w_t SD_t (w the source area shares, SD the face's symmetric Dirichlet of the
   3D image triangle, :func:`neuralatlas.metrics.inter_surface.vertex_map_face_energy`);
@@ -185,7 +185,9 @@ class NewtonPolish:
             Nf = N[F].sum(1)
             cos = (n * Nf).sum(1) / (n.norm(dim=1) * Nf.norm(dim=1)).clamp_min(1e-300)
         free = ~self.held
-        free[self.Fu[(cos < COS_MIN).numpy()].ravel()] = False
+        fragile = (cos < COS_MIN).numpy()
+        free[self.Fu[fragile].ravel()] = False
+        self.fragile_faces = int(fragile.sum())
         return np.flatnonzero(np.repeat(free, 2))
 
     def _linearised(self, Y):
@@ -252,15 +254,15 @@ class NewtonPolish:
         t0 = time.perf_counter()
         Y = self.Y0
         E0 = float(self.energy(Y)[0])
-        steps, E = 0, E0
+        steps, E, alpha = 0, E0, None
         while steps < max_steps and time.perf_counter() - t0 < seconds:
             Y, E, alpha = self.step(Y)
             steps += 1
             if alpha == 0.0:
                 break
-        return Y, {"energy_before": E0, "energy_after": E, "steps": steps,
-                   "stopped": "line search" if steps and alpha == 0.0 else "time",
-                   "seconds": round(time.perf_counter() - t0, 2)}
+        stopped = "line search" if alpha == 0.0 else ("steps" if steps >= max_steps else "time")
+        return Y, {"energy_before": E0, "energy_after": E, "steps": steps, "stopped": stopped,
+                   "seconds": round(time.perf_counter() - t0, 2), "fragile_faces": getattr(self, "fragile_faces", None)}
 
     def figures(self, Y) -> dict:
         """The delivered vertex map's figures (:func:`~neuralatlas.metrics.vertex_map_distortion`) at images Y."""
@@ -277,11 +279,14 @@ class NewtonPolish:
         return {k: m[k] for k in ("sd_mean", "sd_median", "sd_p99", "flipped_area", "collapsed_area")}
 
 
-def patch_vertex_stage(seconds: float, log: dict, *, hold_cut: bool = True) -> dict:
+def patch_vertex_stage(seconds: float, log: dict, *, hold_cut: bool = True, both: bool = False) -> dict:
     """Polish the vertex stage's result for ``seconds`` (after the stage, outside its budget); fills ``log``.
 
     With ``hold_cut`` False the source's cut moves too; only the first copy of a cut vertex is set (the one the
-    delivered vertex map sends), so the dense map H opens along the cut: a probe of the vertex map alone.
+    delivered vertex map sends), so the dense map H opens along the cut: a probe of the vertex map alone. With
+    ``both``, the cut held and then free, each from the same stage end (``polish`` and ``polish_free`` in the
+    log); the held one is written back, so the cell's metrics are of that one. ``after_delivered`` is the
+    figures of the map as written back (H's float32 offsets), ``after`` those of the polish's float64 images.
     """
     import torch
 
@@ -289,20 +294,28 @@ def patch_vertex_stage(seconds: float, log: dict, *, hold_cut: bool = True) -> d
 
     real = refine.refine_vertex_map
 
+    def polished(src, tgt, Qc, P, hold):
+        pol = NewtonPolish(src, tgt, Qc, P, hold_cut=hold)
+        before = pol.figures(pol.Y0)
+        Y, run = pol.run(seconds)
+        return pol, Y, {**run, "before": before, "after": pol.figures(Y), "held_share": float(pol.held.mean())}
+
     def refine_vertex_map(base, src, tgt, P, Q, cfg, **kw):
         H, info = real(base, src, tgt, P, Q, cfg, **kw)
         ss = src.surface
+        uv = torch.as_tensor(ss.UV, dtype=torch.float32)
         with torch.no_grad():
-            B = H.base(torch.as_tensor(ss.UV, dtype=torch.float32)).double()
+            B = H.base(uv).double()
             Qc = (B + H.dQ.double()).numpy()
-        pol = NewtonPolish(src, tgt, Qc, P, hold_cut=hold_cut)
-        before = pol.figures(pol.Y0)
-        Y, run = pol.run(seconds)
+        pol, Y, entry = polished(src, tgt, Qc, P, hold_cut or both)
+        if both:
+            log["polish_free"] = polished(src, tgt, Qc, P, False)[2]
         moved = ~pol.held                      # with the cut held, only single-copy vertices move
         Qc[pol.first[moved]] = Y.numpy()[moved]
         with torch.no_grad():
             H.dQ.copy_(torch.as_tensor(Qc) - B)
-        log.update(polish={**run, "before": before, "after": pol.figures(Y), "held_share": float(pol.held.mean())})
+            written = (H.base(uv).double() + H.dQ.double())[torch.as_tensor(pol.first)]
+        log["polish"] = {**entry, "after_delivered": pol.figures(written)}
         return H, info
 
     refine.refine_vertex_map = refine_vertex_map
@@ -314,16 +327,19 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="polish time after the cell's vertex stage")
     ap.add_argument("--free-cut", action="store_true",
                     help="move the source's cut too (its first copies only: a probe of the vertex map alone)")
+    ap.add_argument("--both", action="store_true", help="the cut held, then free, from the same stage end")
     a = ap.parse_args(argv)
-    rec = trial_cell(a.pair, "fast", a.budget, out=a.out, fields={"polish_seconds": a.seconds, "free_cut": a.free_cut},
-                     patch=lambda src, tgt: patch_vertex_stage(a.seconds, {}, hold_cut=not a.free_cut),
+    rec = trial_cell(a.pair, "fast", a.budget, out=a.out,
+                     fields={"polish_seconds": a.seconds, "free_cut": a.free_cut, "both": a.both},
+                     patch=lambda src, tgt: patch_vertex_stage(a.seconds, {}, hold_cut=not a.free_cut, both=a.both),
                      code_paths=["benchmarks/map_newton_polish.py"],
                      trial=f"benchmarks/map_newton_polish.py (issue 14): the fast cell, then projected Newton on the "
-                           f"vertex map for {a.seconds:g} s after its budget{', cut free' if a.free_cut else ''}; {a.note}")
+                           f"vertex map for {a.seconds:g} s after its budget"
+                           f"{', cut held, then free from the same end' if a.both else ', cut free' if a.free_cut else ''}; {a.note}")
     m, p = rec["metrics"], rec.get("polish", {})
     print(json.dumps({"pair": a.pair, "vm_sd_mean": m.get("vm_sd_mean"), "vm_sd_median": m.get("vm_sd_median"),
                       "flipped": m.get("vm_flipped_area"), "heldout": m.get("heldout_keypoint_error_rel"),
-                      "polish": p}))
+                      "polish": p, "polish_free": rec.get("polish_free")}))
     return 0
 
 

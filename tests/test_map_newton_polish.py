@@ -49,14 +49,25 @@ def test_face_hessians_match_finite_differences_and_project_onto_the_psd_cone():
         dy[k] = h
         dy = dy.reshape(3, 2)
         fd = (grad(y + dy, Jt, c, *frame) - grad(y - dy, Jt, c, *frame)).reshape(-1, 6) / (2 * h)
-        np.testing.assert_allclose(H[:, :, k].numpy(), fd.numpy(), rtol=1e-4, atol=1e-5 * float(H.abs().max()))
+        scale = H.abs().amax(dim=(1, 2))[:, None]                          # per face
+        assert bool(((H[:, :, k] - fd).abs() <= 1e-4 * fd.abs() + 1e-6 * scale).all())
     Hp = face_hessians(y, Jt, c, *frame)
     ev = torch.linalg.eigvalsh(Hp)
     assert float(ev.min()) > -1e-9 * float(ev.abs().max())
     ev0 = torch.linalg.eigvalsh(H)
     assert float(ev0.min()) < 0                                         # random faces: something to project
-    # the projection keeps the positive part: Hp − H is PSD and Hp = H where H already is
+    # the projection drops the negative part: Hp − H is PSD, and its eigenvalues are H's clamped at 0
     assert float(torch.linalg.eigvalsh(Hp - H).min()) > -1e-8 * float(ev.abs().max())
+    np.testing.assert_allclose(ev.numpy(), ev0.clamp_min(0).numpy(), atol=1e-8 * float(ev.abs().max()))
+    # where H is already PSD (an isometry onto a plane: the energy's minimum), the projection leaves it alone
+    l1, x2, y2 = (torch.tensor([a], dtype=torch.float64) for a in (1.0, 0.3, 0.8))
+    yi = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [0.3, 0.8]]], dtype=torch.float64)
+    Ji = torch.tensor([[[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]], dtype=torch.float64).expand(1, 3, 3, 2)
+    c0 = torch.zeros(1, 3, 3, dtype=torch.float64)
+    H1 = face_hessians(yi, Ji, c0, l1, x2, y2, project=False)
+    assert float(face_sd(yi[0], Ji[0], c0[0], l1[0], x2[0], y2[0])) == pytest.approx(4.0)
+    assert float(torch.linalg.eigvalsh(H1).min()) > -1e-9
+    np.testing.assert_allclose(face_hessians(yi, Ji, c0, l1, x2, y2).numpy(), H1.numpy(), atol=1e-9)
 
 
 def test_flip_free_step_is_the_first_zero_of_the_signed_area():
