@@ -149,3 +149,39 @@ def test_polish_holds_the_cut_and_the_keypoints_faces():
     assert held[disk.boundary].all() and held.sum() == len(disk.boundary) + 3
     np.testing.assert_array_equal(Y.numpy()[held], Q[held])
     assert log["energy_after"] < log["energy_before"] - 0.9 * (log["energy_before"] - 4.0)
+
+
+def test_the_patched_stage_writes_the_polished_images_back_into_the_map(monkeypatch):
+    """patch_vertex_stage: the map the stage returns carries the polish's images (float32 offsets), the cut and
+    keypoint faces as the stage left them, and the log's delivered figures are those of that map."""
+    import neuralatlas.maps.refine as refine
+    from benchmarks.map_newton_polish import patch_vertex_stage
+    from neuralatlas.maps.planar import PlanarMapConfig, ResidualPlanarMap
+    from neuralatlas.maps.refine import VertexRefinedMap
+    from neuralatlas.maps.surface_to_surface import CompositeMap
+
+    disk = _FlatDisk()
+    Q = _swirled(disk)
+    P = np.array([[0.31, 0.12]])
+    torch.manual_seed(0)
+    base = CompositeMap(ResidualPlanarMap(PlanarMapConfig(beta=30.0)), np.eye(2))
+    uv = torch.as_tensor(disk.UV, dtype=torch.float32)
+
+    def stage(base, src, tgt, P, Q_, cfg, **kw):        # stands for the real stage: it ends at the swirl
+        with torch.no_grad():
+            dQ = torch.as_tensor(Q, dtype=torch.float64) - base(uv).double()
+        return VertexRefinedMap(base, src.surface, dQ), {"iterations": 0}
+
+    monkeypatch.setattr(refine, "refine_vertex_map", stage)
+    log = patch_vertex_stage(2.0, {})
+    H, _ = refine.refine_vertex_map(base, _Fitted(disk), _Fitted(disk), P, None, None, budget_s=0.0)
+    with torch.no_grad():
+        got = H(uv).double().numpy()
+    pol = NewtonPolish(_Fitted(disk), _Fitted(disk), Q, P)
+    held = pol.held
+    np.testing.assert_allclose(got[held], Q[held], atol=1e-6)               # the cut and the keypoint's face stay
+    assert np.abs(got[~held] - Q[~held]).max() > 1e-3                       # the rest moved
+    after, delivered = log["polish"]["after"], log["polish"]["after_delivered"]
+    assert delivered["sd_mean"] == pytest.approx(after["sd_mean"], rel=1e-5)
+    assert after["sd_mean"] < log["polish"]["before"]["sd_mean"]
+    assert pol.figures(torch.as_tensor(got))["sd_mean"] == pytest.approx(delivered["sd_mean"], rel=1e-9)
