@@ -44,6 +44,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
+from benchmarks.map_limbs import uncut_mesh  # noqa: E402
 from benchmarks.map_preset_trial import trial_cell, trial_parser  # noqa: E402
 
 #: a face whose image normal has a cosine below this with the target's normal is held still
@@ -129,14 +130,12 @@ class NewtonPolish:
 
         ss, ts = src.surface, tgt.surface
         self.ss, self.ts = ss, ts
-        n_u = int(ss.J.max()) + 1
+        Vu, self.Fu = uncut_mesh(ss)
+        n_u = len(Vu)
         first = np.full(n_u, -1, dtype=np.int64)
         rev = np.arange(ss.J.shape[0])[::-1]
-        first[ss.J[rev]] = rev
-        self.first = first
-        Vu = np.zeros((n_u, 3))
-        Vu[ss.J] = ss.V
-        self.Vu, self.Fu = Vu, ss.J[ss.F]
+        first[ss.J[rev]] = rev                 # each uncut vertex's first cut copy, as the delivered map sends it
+        self.first, self.Vu = first, Vu
         self.Vs, self.Ft = torch.as_tensor(Vu), torch.as_tensor(self.Fu, dtype=torch.long)
         e1, e2 = Vu[self.Fu[:, 1]] - Vu[self.Fu[:, 0]], Vu[self.Fu[:, 2]] - Vu[self.Fu[:, 0]]
         A2 = np.linalg.norm(np.cross(e1, e2), axis=1)
@@ -155,31 +154,40 @@ class NewtonPolish:
             held[ss.J[ss.F[fP]].ravel()] = True
         self.held = held
 
-    def _on_target(self, Y):
-        """(target face, barycentrics, Y clamped to the disk, X = f_T(Y), interpolated normals N) of each image."""
+    def locate(self, Y):
+        """(target face (#V,), barycentrics (#V, 3)) of each image Y (#V, 2), clamped to the disk; not differentiable."""
+        import torch
+
+        q = Y.detach()
+        r = q.norm(dim=1)
+        ft, bt = self.ts.locate_uv(torch.where((r > 1.0)[:, None], q / r.clamp_min(1e-12)[:, None], q).numpy(), snap=True)
+        return torch.as_tensor(ft), torch.as_tensor(bt)
+
+    def _on_target(self, Y, loc=None):
+        """(target face, Y clamped to the disk, X = f_T(Y), interpolated normals N) of each image; ``loc``: Y's
+        :meth:`locate`, when the caller has it already."""
         import torch
 
         r = Y.norm(dim=1)
         Yc = torch.where((r > 1.0)[:, None], Y / r.clamp_min(1e-12)[:, None], Y)
-        ft, bt = self.ts.locate_uv(Yc.detach().numpy(), snap=True)
-        ft, bt = torch.as_tensor(ft), torch.as_tensor(bt)
+        ft, bt = self.locate(Y) if loc is None else loc
         X = self.Vt0[ft] + (self.Jt[ft] @ (Yc - self.Ut0[ft]).unsqueeze(-1)).squeeze(-1)
         return ft, Yc, X, (bt[:, :, None] * self.Nt[self.FtT[ft]]).sum(1)
 
-    def energy(self, Y):
+    def energy(self, Y, loc=None):
         """(E, folded area share, per-face signed area ratio) of the vertex map with images Y (#V, 2)."""
         from neuralatlas.metrics.inter_surface import vertex_map_face_energy
 
-        _, _, X, N = self._on_target(Y)
+        _, _, X, N = self._on_target(Y, loc)
         D, ratio, _ = vertex_map_face_energy(self.Vs, self.Ft, X, normals=N[self.Ft].sum(1), eps=1e-10)
         return (self.w * D.clamp(max=1e6)).sum(), float((self.w * (ratio < 0)).sum()), ratio
 
-    def free_dofs(self, Y) -> np.ndarray:
+    def free_dofs(self, Y, loc=None) -> np.ndarray:
         """Indices into Y.reshape(-1) of the coordinates that move this step (not held, not on a fragile face)."""
         import torch
 
         with torch.no_grad():
-            _, _, X, N = self._on_target(Y)
+            _, _, X, N = self._on_target(Y, loc)
             F = self.Ft
             n = torch.linalg.cross(X[F[:, 1]] - X[F[:, 0]], X[F[:, 2]] - X[F[:, 0]])
             Nf = N[F].sum(1)
@@ -190,9 +198,9 @@ class NewtonPolish:
         self.fragile_faces = int(fragile.sum())
         return np.flatnonzero(np.repeat(free, 2))
 
-    def _linearised(self, Y):
+    def _linearised(self, Y, loc=None):
         """Per face: (y (F, 3, 2), Jt (F, 3, 3, 2), c (F, 3, 3), X (#V, 3)) of the images linearised on their faces."""
-        ft, Yc, X, _ = self._on_target(Y)
+        ft, Yc, X, _ = self._on_target(Y, loc)
         J = self.Jt[ft]
         c = self.Vt0[ft] - (J @ self.Ut0[ft].unsqueeze(-1)).squeeze(-1)
         return Yc[self.Ft], J[self.Ft], c[self.Ft], X
@@ -203,11 +211,12 @@ class NewtonPolish:
         import scipy.sparse.linalg as spla
         import torch
 
-        dof = self.free_dofs(Y)
+        loc = self.locate(Y)                      # where Y lies on the target: once for the step's three uses
+        dof = self.free_dofs(Y, loc)
         Yg = Y.clone().requires_grad_(True)
-        E, folded, _ = self.energy(Yg)
+        E, folded, _ = self.energy(Yg, loc)
         g = torch.autograd.grad(E, Yg)[0].reshape(-1).numpy()[dof]
-        y, J, c, X = self._linearised(Y.detach())
+        y, J, c, X = self._linearised(Y.detach(), loc)
         Hf = face_hessians(y, J, c, *self.frame) * self.w[:, None, None]
         idx = (2 * self.Ft[:, :, None] + torch.arange(2)).reshape(-1, 6)
         rows = idx[:, :, None].expand(-1, 6, 6).reshape(-1).numpy()

@@ -86,13 +86,9 @@ def trial_cell(pair: str, method: str = "fast", budget: float = 300.0, *, trial:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("pair")
+    ap = trial_parser(__doc__)
     ap.add_argument("method", choices=["fast", "fast-180", "fast-mlp", "paper"])
     ap.add_argument("--kw", default="{}", help="JSON overrides of the pair preset")
-    ap.add_argument("--budget", type=float, default=300.0)
-    ap.add_argument("--note", default="")
-    ap.add_argument("--out", type=Path, default=OUT)
     a = ap.parse_args(argv)
     kw = json.loads(a.kw)
 
