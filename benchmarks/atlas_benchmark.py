@@ -47,6 +47,7 @@ import argparse
 import datetime as _dt
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -170,7 +171,17 @@ def read_cells(path: Path) -> list[dict]:
 
 
 def done_keys(records: list[dict], current_hash: str) -> set[str]:
+    """The keys of the records finished on the code of ``current_hash`` (or code shown equivalent for them)."""
     return {r["key"] for r in records if "error" not in r and record_is_of(r, current_hash)}
+
+
+def is_done(records: list[dict], cell: dict, current_hash: str) -> bool:
+    """Whether ``cell`` has a finished record on the current code *and* with the overrides it would train with
+    now (:func:`cell_overrides` of its variant and ``extra_overrides``): a changed :data:`VARIANTS` entry
+    runs the variant's cells again, like a change of the code they measure."""
+    key, want = cell_key(cell), cell_overrides(cell, cell.get("extra_overrides"))
+    return any(r.get("key") == key and (r.get("overrides") or {}) == want for r in records
+               if "error" not in r and record_is_of(r, current_hash))
 
 
 # ---- one cell (child process) ------------------------------------------------------------------
@@ -259,7 +270,8 @@ def _child(spec: dict, flag: str = "--one") -> dict:
 
 def atlas_path(cell: dict, started: str) -> Path:
     """Where a cell's trained atlas is kept: one file per key and start time (a re-run keeps the older one)."""
-    return ATLASES / (cell_key(cell).replace("/", "__") + "__" + started.replace(":", "").replace("-", "") + ".atlas.npz")
+    name = re.sub(r"[^A-Za-z0-9._+=,-]", "_", cell_key(cell).replace("/", "__"))
+    return ATLASES / (name + "__" + started.replace(":", "").replace("-", "") + ".atlas.npz")
 
 
 def run_cell(cell: dict, *, data: Path, threads: int, overrides: dict) -> dict:
@@ -394,13 +406,23 @@ def main(argv=None) -> int:
                             seeds=args.seeds, collections=args.collections)
             if c["kind"] in args.kinds and (args.only is None or c["method"] in args.only)
             and (args.presets is None or preset_label(c) in args.presets)]
-    overrides = json.loads(args.override)
+    try:
+        overrides = json.loads(args.override)
+        if not isinstance(overrides, dict):
+            raise ValueError("not a JSON object")
+        from neuralatlas.atlas import AtlasConfig
+        unknown = sorted(set(overrides) - set(AtlasConfig.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"{', '.join(unknown)} {'is not an AtlasConfig field' if len(unknown) == 1 else 'are not AtlasConfig fields'}")
+    except ValueError as e:
+        ap.error(f"--override {args.override!r}: {e}")
+    if overrides:  # a row and a key of their own (atlas_table.preset_label), never a seed of the preset's row
+        todo = [{**c, "extra_overrides": overrides} for c in todo]
     stop_at = _deadline(args.deadline)
     ran = 0
     if not args.render:
         for c in todo:
-            done = done_keys(read_cells(args.cells), h)
-            if cell_key(c) in done and not args.force:
+            if is_done(read_cells(args.cells), c, h) and not args.force:
                 print(f"skip {cell_key(c)} (done with code {h})", flush=True)
                 continue
             if args.limit is not None and ran >= args.limit:

@@ -40,8 +40,16 @@ EARLIER_CODE = ("Rows marked *(earlier code)* were trained before commit 4109e22
 
 
 def preset_label(c: dict) -> str:
-    """``fast``, or ``fast+eq6`` for a cell of a ``VARIANTS`` entry (benchmarks/atlas_benchmark.py)."""
-    return c["preset"] + (f"+{c['variant']}" if c.get("variant") else "")
+    """``fast``, or ``fast+eq6`` for a cell of a ``VARIANTS`` entry (benchmarks/atlas_benchmark.py), followed by
+    `` set k=v,…`` for a cell trained with the runner's ``--override`` (its ``extra_overrides``): such a cell is
+    a row, and a key, of its own, never a seed of the preset's row."""
+    import json
+
+    label = c["preset"] + (f"+{c['variant']}" if c.get("variant") else "")
+    extra = c.get("extra_overrides")
+    if extra:
+        label += " set " + ",".join(f"{k}={json.dumps(v)}" for k, v in sorted(extra.items()))
+    return label
 
 
 def row_label(r: dict, current: bool) -> str:

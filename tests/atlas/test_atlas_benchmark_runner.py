@@ -276,3 +276,44 @@ def test_a_cell_with_far_more_seconds_per_step_than_its_row_is_named_under_the_t
     assert "`full`/fast seed 3" in got[0] and "0.720 s per step" in got[0] and "median 0.360" in got[0]
     assert "50 % of the row's steps" in got[0] and "day3" in got[0]
     assert tab.slow_cells(rows, ratio=1.1) == got + [tab.slow_cells([rows[2]], ratio=1.1)[0]]
+
+
+def test_a_changed_variant_or_an_override_is_a_cell_of_its_own(tmp_path, monkeypatch, capsys):
+    """A cell counts as done only with the overrides it would train with now: a changed VARIANTS entry runs
+    its cells again, and a runner started with --override trains a row and a key of their own (never a seed of
+    the preset's row). A bad --override is a one-line error with exit 2 before any cell runs."""
+    import pytest
+
+    b = _bench()
+    _isolate(b, tmp_path, monkeypatch)
+    calls = []
+    monkeypatch.setattr(b, "_child", _fake_child(calls))
+    cells = tmp_path / "cells.jsonl"
+    args = ["--cells", str(cells), "--data", str(tmp_path), "--seeds", "0", "--collections", "teddy",
+            "--only", "full", "--kinds", "collection", "--presets", "fast+eq6"]
+    assert b.main(args) == 0 and len(calls) == 1
+    assert b.main(args) == 0 and len(calls) == 1  # done: skipped
+    monkeypatch.setitem(b.VARIANTS, "eq6", {"chamfer": "squared", "lambda_iso": 1e-5})
+    assert b.main(args) == 0 and len(calls) == 2  # the variant changed: its cell runs again
+    assert calls[-1]["overrides"] == {"chamfer": "squared", "lambda_iso": 1e-5}
+    assert b.main(args) == 0 and len(calls) == 2
+    # --override: its own key and row; the preset's cell stays done and its row unchanged
+    plain = args[:-1] + ["fast"]
+    assert b.main(plain) == 0 and len(calls) == 3
+    over = plain + ["--override", '{"lambda_iso": 1e-05}']
+    assert b.main(over) == 0 and len(calls) == 4 and calls[-1]["overrides"] == {"lambda_iso": 1e-5}
+    assert b.main(over) == 0 and b.main(plain) == 0 and len(calls) == 4
+    recs = b.read_cells(cells)
+    assert recs[-1]["key"] == "collection/teddy/full/fast set lambda_iso=1e-05/1800s/seed0"
+    assert recs[-1]["extra_overrides"] == {"lambda_iso": 1e-5}
+    name = Path(recs[-1]["atlas_file"]).name  # a file name without spaces or quotes
+    assert name.startswith("collection__teddy__full__fast_set_lambda_iso=1e-05__1800s__seed0__"), name
+    md = b.render(recs, current_hash=b.code_hash())
+    assert "`full` | fast | 1 |" in md and "`full` | fast set lambda_iso=1e-05 | 1 |" in md
+    for bad, why in (('{"lambda_isox": 1}', "lambda_isox is not an AtlasConfig field"), ("{bad", "--override"),
+                     ("[1]", "not a JSON object")):
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as e:
+            b.main(plain + ["--override", bad])
+        assert e.value.code == 2 and why in capsys.readouterr().err
+    assert len(calls) == 4
