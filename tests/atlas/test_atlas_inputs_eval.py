@@ -98,3 +98,39 @@ def test_keypoint_files_must_match_the_atlas(tmp_path):
         read_atlas_keypoints(a, [tmp_path / "a.vts", tmp_path / "i.txt"])
     ev = evaluate_atlas(a, keypoints=[tmp_path / "a.vts", tmp_path / "c.vts"], emd=False, points=200)
     assert len(ev["pairs"]) == 2 and ev["correspondence_l2"] >= 0
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 9, 10, 17])
+def test_square_patches_tile_the_texture_without_overlap(n):
+    """AtlasNet's unit squares go into a grid of [0, 1]²: inside it, pairwise apart by the gutter, one size,
+    and using at least half of the texture from four squares on (a row of ten used a tenth)."""
+    from neuralatlas.atlas.mesh import square_patch_frames
+
+    fr = square_patch_frames(n)
+    lo, size = fr[:, :2], fr[:, 2]
+    assert fr.shape == (n, 3) and np.allclose(size, size[0])
+    assert lo.min() >= 0 and (lo + size[:, None]).max() <= 1 + 1e-12
+    cell = size[0] / (1 - 2 / 32)
+    for i in range(n):
+        for j in range(i):
+            gap = np.maximum(lo[i] - (lo[j] + size[j]), lo[j] - (lo[i] + size[i])).max()
+            assert gap >= 2 * cell / 32 - 1e-12
+    if n >= 4:
+        assert n * size[0] ** 2 >= 0.5 * (1 - 2 / 32) ** 2
+
+
+def test_atlasnet_squares_meshes_use_the_texture_grid(tmp_path):
+    """atlasnet-10's meshes: every patch's UVs fill its own grid cell (the patch's domain square, affinely),
+    the shared texture stays consistent across shapes, and the density picture is written."""
+    from neuralatlas.atlas.mesh import render_density, square_patch_frames
+
+    s = shape_from_arrays(V=sphere(1)[0], F=sphere(1)[1])
+    a = fit_atlas([s], atlas_config("fast", "atlasnet-10", steps=1, points=64, hidden=8, layers=1, pool=100))
+    (m,) = atlas_meshes(a, resolution=6)
+    fr = square_patch_frames(10)
+    per = len(m.V) // 10
+    for p in range(10):
+        uv, x = m.UV[p * per:(p + 1) * per], m.domain[p * per:(p + 1) * per]
+        assert np.allclose(uv, fr[p, :2] + fr[p, 2] * x)
+        assert np.allclose(uv.min(0), fr[p, :2]) and np.allclose(uv.max(0), fr[p, :2] + fr[p, 2])
+    assert render_density(a, tmp_path / "d.png", meshes=[m]).stat().st_size > 1000

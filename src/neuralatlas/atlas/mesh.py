@@ -20,7 +20,7 @@ import torch
 
 from ..io.npzfile import atomic_path
 
-__all__ = ["domain_mesh", "atlas_meshes", "checkerboard", "write_textured_obj", "render_density",
+__all__ = ["domain_mesh", "atlas_meshes", "square_patch_frames", "checkerboard", "write_textured_obj", "render_density",
            "render_shapes", "AtlasMesh", "sample_texture"]
 
 
@@ -62,6 +62,23 @@ def domain_mesh(atlas, *, patch: int = 0, resolution: int = 128, threshold: floa
     return _compact(P, F[keep])
 
 
+def square_patch_frames(patches: int, *, gutter: float = 1 / 32) -> np.ndarray:
+    """Where each of ``patches`` unit squares goes in [0, 1]²: ``(patches, 3)`` rows ``(u0, v0, size)``.
+
+    Patch p's domain point x ∈ [0, 1]² has texture coordinate ``(u0, v0) + size · x``. The squares fill a
+    grid of ⌈√patches⌉ columns, row by row from the top left, one cell each, with ``gutter`` (a fraction of
+    a cell) left empty on every side so that texture filtering does not bleed from one patch into the next.
+    Ten squares use 10 / 16 of the texture (a row of them would use a tenth).
+    """
+    cols = int(np.ceil(np.sqrt(patches)))
+    rows = int(np.ceil(patches / cols))
+    cell = 1.0 / max(cols, rows)
+    p = np.arange(patches)
+    u0 = (p % cols + gutter) * cell
+    v0 = 1.0 - (p // cols + 1 - gutter) * cell
+    return np.c_[u0, v0, np.full(patches, cell * (1 - 2 * gutter))]
+
+
 class AtlasMesh:
     """One shape's mesh: ``V (n, 3)`` file coordinates, ``F (m, 3)``, ``UV (n, 2)`` in [0, 1]², ``domain (n, 2)``."""
 
@@ -70,13 +87,11 @@ class AtlasMesh:
 
 
 def atlas_meshes(atlas, *, resolution: int = 128, threshold: float = 0.2) -> list[AtlasMesh]:
-    """One :class:`AtlasMesh` per shape, all from the same triangulated domain (patches side by side in UV)."""
+    """One :class:`AtlasMesh` per shape, all from the same triangulated domain (patches apart in UV)."""
     dom = atlas.model.domain
     parts = [domain_mesh(atlas, patch=p, resolution=resolution, threshold=threshold) for p in range(dom.patches)]
-    if dom.kind == "squares":  # patches laid out in a row of unit squares
-        frames = [(np.array([float(p), 0.0]), 1.0) for p in range(dom.patches)]
-        width = float(dom.patches)
-        uvs = [(P + off) / width for (P, _), (off, _) in zip(parts, frames)]
+    if dom.kind == "squares":  # the unit squares laid out in a grid
+        uvs = [fr[:2] + fr[2] * P for (P, _), fr in zip(parts, square_patch_frames(dom.patches))]
     else:
         allP = np.concatenate([P for P, _ in parts])
         lo, hi = allP.min(0), allP.max(0)
@@ -135,7 +150,15 @@ def render_density(atlas, path: str | Path, *, resolution: int = 256, texture: O
     dom = atlas.model.domain
     fig, axes = plt.subplots(1, 2, figsize=(10, 5))
     ax = axes[0]
-    for p in range(dom.patches):
+    if dom.kind == "squares":  # nothing is learned: P is uniform on each square; show their layout in UV
+        from matplotlib.patches import Rectangle
+
+        for p, (u0, v0, size) in enumerate(square_patch_frames(dom.patches)):
+            ax.add_patch(Rectangle((u0, v0), size, size, facecolor=matplotlib.colormaps["magma"](0.75),
+                                   edgecolor="k", linewidth=0.5))
+            ax.text(u0 + size / 2, v0 + size / 2, str(p), ha="center", va="center", fontsize=9)
+        ax.set_xlim(0, 1); ax.set_ylim(0, 1)
+    for p in range(dom.patches if dom.kind != "squares" else 0):
         lo, hi = dom.bounds(p)
         P, _ = _grid(lo, hi, resolution)
         d = dom.density(torch.as_tensor(P, dtype=torch.float32), patch=p).numpy().reshape(resolution, resolution)
@@ -144,7 +167,8 @@ def render_density(atlas, path: str | Path, *, resolution: int = 256, texture: O
     if dom.kind != "squares":
         mu = dom.means.detach().numpy()
         ax.scatter(mu[:, 0], mu[:, 1], s=0.3, c="c", alpha=0.4)
-    ax.set_title(f"learned density P ({dom.kind}, K={dom.K}), log10")
+    ax.set_title(f"learned density P ({dom.kind}, K={dom.K}), log10" if dom.kind != "squares"
+                 else f"{dom.patches} unit squares (uniform P), as laid out in texture coordinates")
     ax.set_aspect("equal")
     ax = axes[1]
     if meshes:
