@@ -126,9 +126,10 @@ def test_atlasnet_squares_meshes_use_the_texture_grid(tmp_path):
 
     s = shape_from_arrays(V=sphere(1)[0], F=sphere(1)[1])
     a = fit_atlas([s], atlas_config("fast", "atlasnet-10", steps=1, points=64, hidden=8, layers=1, pool=100))
-    (m,) = atlas_meshes(a, resolution=6)
+    (m,) = atlas_meshes(a, resolution=40)
     fr = square_patch_frames(10)
     per = len(m.V) // 10
+    assert per == round(40 * fr[0, 2]) ** 2  # the resolution spans the texture: one texel size per patch
     for p in range(10):
         uv, x = m.UV[p * per:(p + 1) * per], m.domain[p * per:(p + 1) * per]
         assert np.allclose(uv, fr[p, :2] + fr[p, 2] * x)

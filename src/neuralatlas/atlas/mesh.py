@@ -87,12 +87,20 @@ class AtlasMesh:
 
 
 def atlas_meshes(atlas, *, resolution: int = 128, threshold: float = 0.2) -> list[AtlasMesh]:
-    """One :class:`AtlasMesh` per shape, all from the same triangulated domain (patches apart in UV)."""
+    """One :class:`AtlasMesh` per shape, all from the same triangulated domain (patches apart in UV).
+
+    ``resolution``: the grid size of the domain; for AtlasNet's unit squares, of the texture they tile
+    (:func:`square_patch_frames`), so ten squares at 128 are ten grids of 30 × 30 vertices, one texel size
+    for every patch, and about as many faces as one square at 93."""
     dom = atlas.model.domain
-    parts = [domain_mesh(atlas, patch=p, resolution=resolution, threshold=threshold) for p in range(dom.patches)]
-    if dom.kind == "squares":  # the unit squares laid out in a grid
-        uvs = [fr[:2] + fr[2] * P for (P, _), fr in zip(parts, square_patch_frames(dom.patches))]
+    if dom.kind == "squares":  # the unit squares laid out in a grid; ``resolution`` spans the whole texture
+        frames = square_patch_frames(dom.patches)
+        res = max(2, int(round(resolution * frames[0, 2])))
+        parts = [domain_mesh(atlas, patch=p, resolution=res, threshold=threshold) for p in range(dom.patches)]
+        uvs = [fr[:2] + fr[2] * P for (P, _), fr in zip(parts, frames)]
     else:
+        parts = [domain_mesh(atlas, patch=p, resolution=resolution, threshold=threshold)
+                 for p in range(dom.patches)]
         allP = np.concatenate([P for P, _ in parts])
         lo, hi = allP.min(0), allP.max(0)
         s = float((hi - lo).max()) or 1.0
