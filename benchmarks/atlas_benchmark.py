@@ -12,6 +12,11 @@ keypoints) or ``single`` (one shape). Cells run one at a time, each in its own p
 2. single-shape rows (full, atlasnet-1) on teddy_1 and ant_1;
 3. the other ablations and baselines on both collections, seed 0; then seeds 1-3.
 
+``--override JSON`` trains the selected cells with more AtlasConfig overrides: a key and a row of their own
+(``fast set k=v``, :func:`~benchmarks.atlas_table.preset_label`), checked before any cell runs
+(:func:`check_overrides`). A cell counts as done only with the overrides it would train with now
+(:func:`is_done`).
+
 The code a cell measured and the machine are read by ``benchmarks/atlas_provenance.py``, the table is
 written by ``benchmarks/atlas_table.py``. Every finished cell is appended to
 ``benchmarks/results/atlas_cells.jsonl`` with the git
@@ -58,8 +63,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.atlas_provenance import (_utc_now, code_hash, eval_hash, git_commit, machine,  # noqa: E402
                                          record_is_of)
-from benchmarks.atlas_table import PAPER, _latest, preset_label, render  # noqa: E402
+from benchmarks.atlas_table import (PAPER, VARIANTS, _latest, cell_overrides, is_fresh, preset_label,  # noqa: E402,F401
+                                    render)
 from neuralatlas.atlas.evaluate import UNIFORM_KEYS  # noqa: E402
+
+#: AtlasConfig fields the runner sets itself (a cell's preset, method and budget; the seed is fit_atlas's)
+RESERVED = ("name", "method", "budget_s", "steps")
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data" / "shrec07"   # default of --data: the shared data beside the checkout
@@ -76,12 +85,8 @@ COLLECTIONS = ("teddy", "ant")
 
 # ---- cells ------------------------------------------------------------------------------------
 #: named changes of a preset measured as rows of their own (``preset+variant`` in keys and tables)
-VARIANTS = {"eq6": {"chamfer": "squared"}}  # the printed Eq. 6 (squared distances) at the CPU sizes
-
-
-def cell_overrides(cell: dict, overrides: Optional[dict] = None) -> dict:
-    """The config overrides a cell trains with: its variant's (:data:`VARIANTS`), then ``overrides``."""
-    return {**VARIANTS.get(cell.get("variant") or "", {}), **(overrides or {})}
+# VARIANTS (named variants of a preset, ``fast+eq6``) and cell_overrides live in atlas_table: the table
+# needs them to tell a record of a row's current overrides from one of its earlier overrides
 
 
 def cell_key(c: dict) -> str:
@@ -310,6 +315,47 @@ def append_cell(path: Path, rec: dict) -> None:
 
 
 # ---- main ------------------------------------------------------------------------------------
+def check_overrides(overrides, cells: list[dict]) -> dict:
+    """``overrides`` if every planned cell can be configured with them, else ValueError (one line).
+
+    They must be a JSON object of :class:`~neuralatlas.atlas.AtlasConfig` fields other than :data:`RESERVED`,
+    each value of its field's type (an int where a float goes), and every cell's
+    ``atlas_config(preset, method, budget_s=…, **cell_overrides(cell, overrides))`` must build.
+    """
+    import dataclasses
+
+    from neuralatlas.atlas import AtlasConfig, atlas_config
+    from neuralatlas.errors import NeuralAtlasError
+
+    if not isinstance(overrides, dict):
+        raise ValueError("not a JSON object")
+    fields = {f.name: f for f in dataclasses.fields(AtlasConfig)}
+    unknown = sorted(set(overrides) - set(fields))
+    if unknown:
+        raise ValueError(f"{', '.join(unknown)} {'is not an AtlasConfig field' if len(unknown) == 1 else 'are not AtlasConfig fields'}")
+    reserved = sorted(set(overrides) & set(RESERVED))
+    if reserved:
+        raise ValueError(f"{', '.join(reserved)}: set by the runner (--presets, --only, --budget-collection/-single)")
+    for k, v in overrides.items():
+        d = fields[k].default
+        if d is None or d is dataclasses.MISSING:
+            ok = v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))
+        elif isinstance(d, bool):
+            ok = isinstance(v, bool)
+        elif isinstance(d, float):
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+        else:
+            ok = type(v) is type(d)
+        if not ok:
+            raise ValueError(f"{k}={json.dumps(v)}: expected a value like {json.dumps(d)}")
+    for c in cells:
+        try:
+            atlas_config(c["preset"], c["method"], budget_s=c["budget"], **cell_overrides(c, overrides))
+        except (NeuralAtlasError, TypeError, ValueError) as e:
+            raise ValueError(f"{cell_key(c)}: {e}") from None
+    return overrides
+
+
 def _deadline(text: Optional[str]) -> Optional[float]:
     """``HH:MM`` UTC (today, or tomorrow if already past) → a time.time() value."""
     if not text:
@@ -340,7 +386,7 @@ def _complete(todo: list[dict], args, h: str, stop_at: Optional[float], table: P
             if limit is not None and n >= limit:
                 return n
             rec = latest.get(cell_key(c))
-            if rec is None or not record_is_of(rec, h) or not incomplete(rec):
+            if rec is None or not is_fresh(rec, h) or not incomplete(rec):
                 continue
             kept = bool(rec.get("atlas_file")) and (ROOT / rec["atlas_file"]).is_file()
             if kept == fill:
@@ -383,7 +429,9 @@ def main(argv=None) -> int:
     ap.add_argument("--presets", nargs="+", default=None, metavar="PRESET",
                     help="only cells of these presets (a variant as PRESET+VARIANT, e.g. fast+eq6)")
     ap.add_argument("--kinds", nargs="+", default=["collection", "single"], choices=["collection", "single"])
-    ap.add_argument("--override", default="{}", help="JSON AtlasConfig overrides for every cell (recorded)")
+    ap.add_argument("--override", default="{}",
+                    help="JSON AtlasConfig overrides for every cell (recorded); such cells are a row and a key of "
+                         "their own ('fast set k=v'), never seeds of the preset's row")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--limit", type=int, default=None, help="run at most this many cells")
     ap.add_argument("--deadline", default=None, help="HH:MM UTC: start no cell that could not finish by then")
@@ -407,14 +455,8 @@ def main(argv=None) -> int:
             if c["kind"] in args.kinds and (args.only is None or c["method"] in args.only)
             and (args.presets is None or preset_label(c) in args.presets)]
     try:
-        overrides = json.loads(args.override)
-        if not isinstance(overrides, dict):
-            raise ValueError("not a JSON object")
-        from neuralatlas.atlas import AtlasConfig
-        unknown = sorted(set(overrides) - set(AtlasConfig.__dataclass_fields__))
-        if unknown:
-            raise ValueError(f"{', '.join(unknown)} {'is not an AtlasConfig field' if len(unknown) == 1 else 'are not AtlasConfig fields'}")
-    except ValueError as e:
+        overrides = check_overrides(json.loads(args.override), todo)
+    except ValueError as e:  # (json.JSONDecodeError is one)
         ap.error(f"--override {args.override!r}: {e}")
     if overrides:  # a row and a key of their own (atlas_table.preset_label), never a seed of the preset's row
         todo = [{**c, "extra_overrides": overrides} for c in todo]

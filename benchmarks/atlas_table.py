@@ -9,9 +9,11 @@ from __future__ import annotations
 
 from typing import Optional
 
-from benchmarks.atlas_provenance import is_current, record_is_of
+from benchmarks.atlas_provenance import is_current
 
-__all__ = ["PAPER", "PAPER_KEYS", "EARLIER_CODE", "preset_label", "row_label", "render", "slow_cells", "targets"]
+__all__ = ["PAPER", "PAPER_KEYS", "EARLIER_CODE", "EARLIER_OVERRIDES", "VARIANTS", "cell_overrides",
+           "overrides_current", "is_fresh", "stale_mark", "preset_label", "row_label", "render", "slow_cells",
+           "targets"]
 
 #: Table 1, SHREC columns: Chamfer, EMD, normal Chamfer, normal EMD, correspondence L2 (×10⁻²)
 PAPER = {
@@ -39,6 +41,31 @@ EARLIER_CODE = ("Rows marked *(earlier code)* were trained before commit 4109e22
                 "(docs/atlas.md, \"The Chamfer the training uses\").")
 
 
+EARLIER_OVERRIDES = ("Rows marked *(earlier overrides)* were trained on the current code but with overrides that "
+                     "their row's definition no longer has (a `VARIANTS` entry changed since): the runner trains "
+                     "those cells again.")
+
+#: named variants of a preset, each a row of its own (``fast+eq6``): the overrides its cells train with
+VARIANTS = {"eq6": {"chamfer": "squared"}}  # the printed Eq. 6 (squared distances) at the CPU sizes
+
+
+def cell_overrides(cell: dict, overrides: Optional[dict] = None) -> dict:
+    """The config overrides a cell trains with: its variant's (:data:`VARIANTS`), then ``overrides``."""
+    return {**VARIANTS.get(cell.get("variant") or "", {}), **(overrides or {})}
+
+
+def overrides_current(r: dict) -> bool:
+    """Whether record ``r`` trained with the overrides its row stands for now (its variant's, then its
+    ``extra_overrides``, the runner's ``--override``)."""
+    return (r.get("overrides") or {}) == cell_overrides(r, r.get("extra_overrides"))
+
+
+def is_fresh(r: dict, current_hash: Optional[str]) -> bool:
+    """A record of the current code (:func:`~benchmarks.atlas_provenance.is_current`) and of its row's
+    current overrides (:func:`overrides_current`)."""
+    return is_current(r, current_hash) and overrides_current(r)
+
+
 def preset_label(c: dict) -> str:
     """``fast``, or ``fast+eq6`` for a cell of a ``VARIANTS`` entry (benchmarks/atlas_benchmark.py), followed by
     `` set k=v,…`` for a cell trained with the runner's ``--override`` (its ``extra_overrides``): such a cell is
@@ -52,9 +79,20 @@ def preset_label(c: dict) -> str:
     return label
 
 
-def row_label(r: dict, current: bool) -> str:
-    """A table row's preset label: :func:`preset_label`, marked "(earlier code)" for cells of other code."""
-    return preset_label(r) + ("" if current else " (earlier code)")
+def stale_mark(r: dict, current_hash: Optional[str]) -> str:
+    """``""`` for a record of the current code and overrides, else ``" (earlier code)"`` or, for the current
+    code trained with overrides its row no longer has, ``" (earlier overrides)"``."""
+    if not is_current(r, current_hash):
+        return " (earlier code)"
+    return "" if overrides_current(r) else " (earlier overrides)"
+
+
+def row_label(r: dict, mark) -> str:
+    """A table row's preset label: :func:`preset_label` and the row's :func:`stale_mark` (``True`` for none,
+    ``False`` for " (earlier code)")."""
+    if isinstance(mark, bool):
+        mark = "" if mark else " (earlier code)"
+    return preset_label(r) + mark
 
 
 def _stats(vals):
@@ -71,15 +109,15 @@ def _fmt(s, digits=2) -> str:
 
 
 def _latest(records: list[dict], current_hash: Optional[str]) -> list[dict]:
-    """One record per key: the newest one with the current code hash, else the newest (stale)."""
+    """One record per key: the newest one of the current code and overrides (:func:`is_fresh`), else the newest."""
     by = {}
     for r in records:
         if "error" in r:
             continue
         k = r["key"]
         cur = by.get(k)
-        fresh = record_is_of(r, current_hash)
-        if cur is None or fresh or not record_is_of(cur, current_hash):
+        fresh = is_fresh(r, current_hash)
+        if cur is None or fresh or not is_fresh(cur, current_hash):
             by[k] = r
     return list(by.values())
 
@@ -109,8 +147,11 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
              "evaluation runs outside it. Single-shape rows are on SHREC shapes, so the paper's single-shape "
              "figures (other shapes) are never set beside them; collection rows carry the paper's SHREC figures.",
              ""]
-    if not all(is_current(r, current_hash) for r in cells):
+    marks = {stale_mark(r, current_hash) for r in cells}
+    if " (earlier code)" in marks:
         lines += [EARLIER_CODE, ""]
+    if " (earlier overrides)" in marks:
+        lines += [EARLIER_OVERRIDES, ""]
     groups = sorted({(r["kind"], r["target"] if r["kind"] == "single" else r["target"], r["budget"]) for r in cells},
                     key=lambda g: (g[0] != "collection", g[1], -g[2]))
     for kind, target, budget in groups:
@@ -132,8 +173,8 @@ def render(records: list[dict], *, current_hash: Optional[str] = None) -> str:
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         by_row = {}
         for r in sel:
-            current = is_current(r, current_hash)
-            by_row.setdefault((r["method"], row_label(r, current), current), []).append(r)
+            mark = stale_mark(r, current_hash)
+            by_row.setdefault((r["method"], row_label(r, mark), not mark), []).append(r)
         rows = sorted(by_row, key=lambda mp: (not mp[2], list(PAPER).index(mp[0]) if mp[0] in PAPER else 99, mp[1]))
         for method, preset, current in rows:
             rs = by_row[(method, preset, current)]
@@ -210,10 +251,10 @@ def targets(sel: list[dict], floor: dict, *, current_hash: Optional[str] = None)
            "than `atlasnet-1` on correspondence at this budget."]
     best, current_of = {}, {}
     for r in sel:
-        current = is_current(r, current_hash)
-        label = row_label(r, current)
+        mark = stale_mark(r, current_hash)
+        label = row_label(r, mark)
         best.setdefault((r["method"], label), []).append(r)
-        current_of[label] = current
+        current_of[label] = mark
     for (method, preset), rs in best.items():
         if method != "full":
             continue

@@ -294,6 +294,10 @@ def test_a_changed_variant_or_an_override_is_a_cell_of_its_own(tmp_path, monkeyp
     assert b.main(args) == 0 and len(calls) == 1
     assert b.main(args) == 0 and len(calls) == 1  # done: skipped
     monkeypatch.setitem(b.VARIANTS, "eq6", {"chamfer": "squared", "lambda_iso": 1e-5})
+    # before it runs again, the old record is a row of its own, never a seed of the changed variant's row
+    md = b.render(b.read_cells(cells), current_hash=b.code_hash())
+    assert "`full` | fast+eq6 (earlier overrides) | 1 |" in md and "Rows marked *(earlier overrides)*" in md
+    assert "`full` | fast+eq6 | " not in md
     assert b.main(args) == 0 and len(calls) == 2  # the variant changed: its cell runs again
     assert calls[-1]["overrides"] == {"chamfer": "squared", "lambda_iso": 1e-5}
     assert b.main(args) == 0 and len(calls) == 2
@@ -310,8 +314,12 @@ def test_a_changed_variant_or_an_override_is_a_cell_of_its_own(tmp_path, monkeyp
     assert name.startswith("collection__teddy__full__fast_set_lambda_iso=1e-05__1800s__seed0__"), name
     md = b.render(recs, current_hash=b.code_hash())
     assert "`full` | fast | 1 |" in md and "`full` | fast set lambda_iso=1e-05 | 1 |" in md
+    md = b.render(b.read_cells(cells), current_hash=b.code_hash())
+    assert "`full` | fast+eq6 | 1 |" in md and "earlier overrides" not in md  # the new record replaced it
     for bad, why in (('{"lambda_isox": 1}', "lambda_isox is not an AtlasConfig field"), ("{bad", "--override"),
-                     ("[1]", "not a JSON object")):
+                     ("[1]", "not a JSON object"), ('{"budget_s": 5}', "budget_s: set by the runner"),
+                     ('{"method": "phi"}', "method: set by the runner"), ('{"points": "x"}', 'points="x": expected'),
+                     ('{"normals": 1}', "normals=1: expected"), ('{"domain": "cubes"}', "unknown domain 'cubes'")):
         capsys.readouterr()
         with pytest.raises(SystemExit) as e:
             b.main(plain + ["--override", bad])
