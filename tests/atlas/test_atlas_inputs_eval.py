@@ -110,6 +110,9 @@ def test_square_patches_tile_the_texture_without_overlap(n):
     lo, size = fr[:, :2], fr[:, 2]
     assert fr.shape == (n, 3) and np.allclose(size, size[0])
     assert lo.min() >= 0 and (lo + size[:, None]).max() <= 1 + 1e-12
+    if n == 1:
+        assert np.allclose(fr, [[0, 0, 1]])
+        return
     cell = size[0] / (1 - 2 / 32)
     for i in range(n):
         for j in range(i):

@@ -67,9 +67,12 @@ def square_patch_frames(patches: int, *, gutter: float = 1 / 32) -> np.ndarray:
 
     Patch p's domain point x ∈ [0, 1]² has texture coordinate ``(u0, v0) + size · x``. The squares fill a
     grid of ⌈√patches⌉ columns, row by row from the top left, one cell each, with ``gutter`` (a fraction of
-    a cell) left empty on every side so that texture filtering does not bleed from one patch into the next.
-    Ten squares use 10 / 16 of the texture (a row of them would use a tenth).
+    a cell) left empty on every side so that texture filtering does not bleed from one patch into the next
+    (one square is the whole texture).
+    Ten squares fill 10 of 16 cells, 55 % of the texture inside the gutters (a row of them used a tenth).
     """
+    if patches == 1:  # nothing to bleed from: the whole texture
+        return np.array([[0.0, 0.0, 1.0]])
     cols = int(np.ceil(np.sqrt(patches)))
     rows = int(np.ceil(patches / cols))
     cell = 1.0 / max(cols, rows)

@@ -207,7 +207,8 @@ def register(sub, common) -> None:
     sa.add_argument("--texture", help="image drawn on the shared domain (default: a checkerboard)")
     sa.add_argument("--no-mesh", action="store_true", help="skip the OBJ/PNG outputs")
     sa.add_argument("--mesh-resolution", type=count(2, MAX_RESOLUTION), default=128,
-                    help="grid size for meshing the domain, 2..8192 (default 128)")
+                    help="grid size for meshing the domain, 2..8192 (default 128); for AtlasNet's unit squares, "
+                         "of the texture they tile")
     sa.add_argument("--threshold", type=finite(0.0, 1e6), default=0.2,
                     help="domain = density ≥ THRESHOLD × mean density of P's samples (default 0.2)")
     sa.add_argument("--report", metavar="DIR", help="also write DIR/report.html (pictures, losses, 3D views)")
