@@ -105,14 +105,21 @@ def _isolate(b, tmp_path, monkeypatch):
     monkeypatch.setattr(b, "ATLASES", tmp_path / "benchmarks" / "cache" / "atlas_cells")
 
 
-def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monkeypatch):
+def _runner(tmp_path, monkeypatch, *select):
+    """The runner isolated under tmp_path with a fake child: (module, the child's calls, the cells file, the
+    command line's cells/data/collection/kind arguments followed by ``select``)."""
     b = _bench()
     _isolate(b, tmp_path, monkeypatch)
     calls = []
     monkeypatch.setattr(b, "_child", _fake_child(calls))
     cells = tmp_path / "cells.jsonl"
-    args = ["--cells", str(cells), "--data", str(tmp_path), "--seeds", "0", "1", "--collections", "teddy",
-            "--only", "full", "--kinds", "collection"]
+    args = ["--cells", str(cells), "--data", str(tmp_path), "--collections", "teddy", "--kinds", "collection",
+            *select]
+    return b, calls, cells, args
+
+
+def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monkeypatch):
+    b, calls, cells, args = _runner(tmp_path, monkeypatch, "--seeds", "0", "1", "--only", "full")
     assert b.main(args + ["--limit", "1"]) == 0
     recs = b.read_cells(cells)
     assert len(recs) == 1 and len(calls) == 1
@@ -191,13 +198,7 @@ def test_runner_skips_a_finished_cell_and_renders_a_partial_table(tmp_path, monk
 def test_runner_completes_records_that_lack_a_later_metric(tmp_path, monkeypatch):
     """A record measured before a metric existed is re-evaluated from its kept atlas (training provenance kept),
     or, without a kept atlas, re-run only with --fill."""
-    b = _bench()
-    _isolate(b, tmp_path, monkeypatch)
-    calls = []
-    monkeypatch.setattr(b, "_child", _fake_child(calls))
-    cells = tmp_path / "cells.jsonl"
-    args = ["--cells", str(cells), "--data", str(tmp_path), "--seeds", "0", "--collections", "teddy",
-            "--only", "atlasnet-1", "--kinds", "collection"]
+    b, calls, cells, args = _runner(tmp_path, monkeypatch, "--seeds", "0", "--only", "atlasnet-1")
     assert b.main(args) == 0 and len(calls) == 1
     old = b.read_cells(cells)[0]
     assert b.incomplete(old)  # the fake evaluation has no squared correspondence
@@ -284,13 +285,7 @@ def test_a_changed_variant_or_an_override_is_a_cell_of_its_own(tmp_path, monkeyp
     the preset's row). A bad --override is a one-line error with exit 2 before any cell runs."""
     import pytest
 
-    b = _bench()
-    _isolate(b, tmp_path, monkeypatch)
-    calls = []
-    monkeypatch.setattr(b, "_child", _fake_child(calls))
-    cells = tmp_path / "cells.jsonl"
-    args = ["--cells", str(cells), "--data", str(tmp_path), "--seeds", "0", "--collections", "teddy",
-            "--only", "full", "--kinds", "collection", "--presets", "fast+eq6"]
+    b, calls, cells, args = _runner(tmp_path, monkeypatch, "--seeds", "0", "--only", "full", "--presets", "fast+eq6")
     assert b.main(args) == 0 and len(calls) == 1
     assert b.main(args) == 0 and len(calls) == 1  # done: skipped
     monkeypatch.setitem(b.VARIANTS, "eq6", {"chamfer": "squared", "lambda_iso": 1e-5})
