@@ -61,8 +61,7 @@ from typing import Iterable, Optional
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.atlas_provenance import (_utc_now, code_hash, eval_hash, git_commit, machine,  # noqa: E402
-                                         record_is_of)
+from benchmarks.atlas_provenance import _utc_now, code_hash, eval_hash, git_commit, machine  # noqa: E402
 from benchmarks.atlas_table import (PAPER, VARIANTS, _latest, cell_overrides, is_fresh, preset_label,  # noqa: E402,F401
                                     render)
 from neuralatlas.atlas.evaluate import UNIFORM_KEYS  # noqa: E402
@@ -176,17 +175,16 @@ def read_cells(path: Path) -> list[dict]:
 
 
 def done_keys(records: list[dict], current_hash: str) -> set[str]:
-    """The keys of the records finished on the code of ``current_hash`` (or code shown equivalent for them)."""
-    return {r["key"] for r in records if "error" not in r and record_is_of(r, current_hash)}
+    """The keys of the records finished on the code of ``current_hash`` (or code shown equivalent for them) and
+    with the overrides their row stands for now (:func:`~benchmarks.atlas_table.is_fresh`)."""
+    return {r["key"] for r in records if "error" not in r and is_fresh(r, current_hash)}
 
 
 def is_done(records: list[dict], cell: dict, current_hash: str) -> bool:
     """Whether ``cell`` has a finished record on the current code *and* with the overrides it would train with
-    now (:func:`cell_overrides` of its variant and ``extra_overrides``): a changed :data:`VARIANTS` entry
+    now (a record of its key is of its variant and ``extra_overrides``): a changed :data:`VARIANTS` entry
     runs the variant's cells again, like a change of the code they measure."""
-    key, want = cell_key(cell), cell_overrides(cell, cell.get("extra_overrides"))
-    return any(r.get("key") == key and (r.get("overrides") or {}) == want for r in records
-               if "error" not in r and record_is_of(r, current_hash))
+    return cell_key(cell) in done_keys(records, current_hash)
 
 
 # ---- one cell (child process) ------------------------------------------------------------------

@@ -87,11 +87,8 @@ def stale_mark(r: dict, current_hash: Optional[str]) -> str:
     return "" if overrides_current(r) else " (earlier overrides)"
 
 
-def row_label(r: dict, mark) -> str:
-    """A table row's preset label: :func:`preset_label` and the row's :func:`stale_mark` (``True`` for none,
-    ``False`` for " (earlier code)")."""
-    if isinstance(mark, bool):
-        mark = "" if mark else " (earlier code)"
+def row_label(r: dict, mark: str) -> str:
+    """A table row's preset label: :func:`preset_label` and the row's :func:`stale_mark`."""
     return preset_label(r) + mark
 
 
@@ -280,7 +277,7 @@ def targets(sel: list[dict], floor: dict, *, current_hash: Optional[str] = None)
         if c2:
             out.append(f"- `full`/{preset}, read as the mean squared distance (n = {c2[2]}): {c2[0]:.2f} → "
                        + ("met" if c2[0] <= 2.6 else f"missed by {c2[0] - 2.6:.2f}"))
-    for label in (row_label({"preset": "fast"}, c) for c in (True, False)):
+    for label in (row_label({"preset": "fast"}, m) for m in ("", " (earlier code)")):
         an2 = _stats([r.get("correspondence_l2_squared") for r in best.get(("atlasnet-1", label), [])])
         if an2:
             plain = _stats([r.get("correspondence_l2") for r in best[("atlasnet-1", label)]])

@@ -169,13 +169,13 @@ def render_density(atlas, path: str | Path, *, resolution: int = 256, texture: O
                                    edgecolor="k", linewidth=0.5))
             ax.text(u0 + size / 2, v0 + size / 2, str(p), ha="center", va="center", fontsize=9)
         ax.set_xlim(0, 1); ax.set_ylim(0, 1)
-    for p in range(dom.patches if dom.kind != "squares" else 0):
-        lo, hi = dom.bounds(p)
-        P, _ = _grid(lo, hi, resolution)
-        d = dom.density(torch.as_tensor(P, dtype=torch.float32), patch=p).numpy().reshape(resolution, resolution)
-        ax.imshow(np.log10(d + 1e-3), origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]), cmap="magma",
-                  alpha=1.0 if dom.patches == 1 else 0.6)
-    if dom.kind != "squares":
+    else:
+        for p in range(dom.patches):
+            lo, hi = dom.bounds(p)
+            P, _ = _grid(lo, hi, resolution)
+            d = dom.density(torch.as_tensor(P, dtype=torch.float32), patch=p).numpy().reshape(resolution, resolution)
+            ax.imshow(np.log10(d + 1e-3), origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]), cmap="magma",
+                      alpha=1.0 if dom.patches == 1 else 0.6)
         mu = dom.means.detach().numpy()
         ax.scatter(mu[:, 0], mu[:, 1], s=0.3, c="c", alpha=0.4)
     ax.set_title(f"learned density P ({dom.kind}, K={dom.K}), log10" if dom.kind != "squares"
