@@ -134,3 +134,21 @@ def test_parametrize_and_map_jobs_are_the_api_results(tmp_path):
         res = na.load(rows[jid]["output"])
         assert _scalars(res.meta["metrics"]) == rows[jid]["metrics"]
     assert rows["map:a->b"]["metrics"]["iterations"] == 3 + 3  # fast: 3 MLP steps, then 3 vertex-stage steps
+
+
+def test_a_job_of_a_stopped_run_does_no_work_and_other_runs_are_not_stopped(meshes, tmp_path):
+    """``OUT/.stop`` names one run: its jobs return ``interrupted`` untouched, any other run's jobs run."""
+    from neuralatlas.batch.jobs import STOP_FILE, is_stopped, result_dir, run_job, write_stop
+
+    out = tmp_path / "out"
+    out.mkdir()
+    job = next(j for j in plan_jobs(read_manifest(meshes), BatchOptions(jobs=("prepare",))) if j["name"] == "b")
+    write_stop(out, "run-a")
+    assert is_stopped(out, "run-a") and not is_stopped(out, "run-b") and not is_stopped(out, None)
+    row = run_job(job, root=str(out), threads=1, run="run-a")
+    assert row["status"] == "interrupted" and row["output"] is None
+    assert not result_dir(out, job).exists()  # not even its folder or started.json
+    row = run_job(job, root=str(out), threads=1, run="run-b")
+    assert row["status"] == "ok" and (result_dir(out, job) / "row.json").is_file()
+    (out / STOP_FILE).write_text("not json")  # a damaged stop file stops nothing
+    assert not is_stopped(out, "run-a")

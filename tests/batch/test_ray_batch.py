@@ -11,7 +11,7 @@ import pytest
 ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'neuralatlas[distributed]')")
 
 from meshes import grid_disk, sphere, write_obj  # noqa: E402
-from neuralatlas.batch import BatchOptions, read_manifest, result_dir, run_batch  # noqa: E402
+from neuralatlas.batch import BatchOptions, plan_jobs, read_manifest, result_dir, run_batch  # noqa: E402
 
 STEPS, EVAL = 20, dict(eval_samples=2000, eval_resolution=32)
 
@@ -168,6 +168,12 @@ def test_interrupted_driver_loses_nothing_finished(cluster, data):
     table = {r["id"]: r for r in _rows(out / "results.jsonl")}
     assert len(table) == 4 and table[first[0]["id"]]["status"] == "ok"
     assert {r["status"] for r in table.values()} <= {"ok", "interrupted"}
+    # on this caller-owned runtime the running jobs finished and were recorded; the others did no work
+    for r in table.values():
+        if r["status"] == "interrupted":
+            job = next(j for j in plan_jobs(man, opts) if j["id"] == r["id"])
+            assert not (result_dir(out, job) / "result.npz").exists()
+    assert not (out / ".stop").exists()  # removed once no job of the run could read it
     again = run_batch(man, opts, out, progress=False)
     assert again.counts["ok"] == 4
     assert first[0]["id"] in {r["id"] for r in again.rows if r["cached"]}  # not redone

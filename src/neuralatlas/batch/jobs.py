@@ -23,10 +23,12 @@ from typing import Optional
 from ..errors import NeuralAtlasError
 from .manifest import Manifest
 
-__all__ = ["JOB_KINDS", "BatchOptions", "plan_jobs", "run_job", "result_dir", "read_finished", "KEY_VERSION"]
+__all__ = ["JOB_KINDS", "BatchOptions", "plan_jobs", "run_job", "result_dir", "read_finished", "KEY_VERSION",
+           "STOP_FILE", "write_stop", "is_stopped"]
 
 JOB_KINDS = ("prepare", "fit", "parametrize", "implicit", "map")
 KEY_VERSION = 1  # bump when a job's code changes what it writes for the same inputs
+STOP_FILE = ".stop"  # OUT/.stop: {"run": id} of the interrupted run whose jobs should not start
 _NEEDS = {"fit": ("prepare",), "parametrize": ("fit",), "map": ("fit",)}
 
 
@@ -160,6 +162,23 @@ def read_finished(root: str | Path, job: dict) -> Optional[dict]:
     return row
 
 
+def write_stop(root: str | Path, run: str) -> Path:
+    """Ask the jobs of run ``run`` that have not started yet to return at once (``OUT/.stop``)."""
+    path = Path(root) / STOP_FILE
+    _write_json(path, {"run": run, "time": time.time()})
+    return path
+
+
+def is_stopped(root: str | Path, run: Optional[str]) -> bool:
+    """True when ``OUT/.stop`` names run ``run`` (a job of an interrupted run)."""
+    if run is None:
+        return False
+    try:
+        return json.loads((Path(root) / STOP_FILE).read_text()).get("run") == run
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 def _one_line(exc: BaseException) -> str:
     s = str(exc).strip()
     return s.splitlines()[0] if s else exc.__class__.__name__
@@ -263,10 +282,12 @@ def _write_json(path: Path, doc: dict) -> None:
         tmp.write_text(json.dumps(doc, indent=1, default=str))
 
 
-def run_job(job: dict, *deps: dict, root: str, threads: Optional[int] = None) -> dict:
+def run_job(job: dict, *deps: dict, root: str, threads: Optional[int] = None, run: Optional[str] = None) -> dict:
     """Run one job (in a Ray worker or in-process) and return its row; never raises for a failed job.
 
-    ``deps``: the rows of the jobs in ``job["deps"]``, in order. A user error
+    ``deps``: the rows of the jobs in ``job["deps"]``, in order. ``run``: the id of
+    the batch run that submitted it; a job that starts after that run was interrupted
+    (:func:`write_stop`) returns status ``interrupted`` and does no work. A user error
     (:class:`~neuralatlas.errors.NeuralAtlasError`) gives status ``failed`` with its
     one-line message, any other exception ``failed`` with ``internal error: …``, a failed
     dependency ``skipped``. Only successful rows are written to ``row.json`` (after the
@@ -279,6 +300,8 @@ def run_job(job: dict, *deps: dict, root: str, threads: Optional[int] = None) ->
     row = {"id": job["id"], "kind": job["kind"], "name": job["name"], "key": job["key"], "status": "failed",
            "seconds": 0.0, "metrics": {}, "error": None, "output": None, "host": socket.gethostname(),
            "pid": os.getpid(), "cached": False}
+    if is_stopped(root, run):
+        return {**row, "status": "interrupted"}
     bad = [r for r in deps if r.get("status") != "ok"]
     if bad:
         return {**row, "status": "skipped", "error": f"{bad[0]['id']} {bad[0].get('status')}"}

@@ -14,12 +14,13 @@ import json
 import os
 import sys
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
 from ..errors import NeuralAtlasError
-from .jobs import BatchOptions, plan_jobs, read_finished, run_job
+from .jobs import STOP_FILE, BatchOptions, plan_jobs, read_finished, run_job, write_stop
 from .manifest import Manifest
 
 __all__ = ["BatchResult", "run_batch", "import_ray", "TABLE", "SUMMARY"]
@@ -110,7 +111,13 @@ def run_batch(manifest: Manifest, options: BatchOptions, output: str | Path, *, 
     ``ray.init(address=address, num_cpus=num_cpus, **ray_init)`` (and shuts it down
     at the end). ``cpus_per_task`` (also the torch threads of each job) and
     ``gpus_per_task`` (fractions allowed) are Ray resources of each task.
-    ``on_row(row)`` is called in the driver as each job finishes.
+    ``on_row(row)`` is called in the driver as each job finishes (not for the rows
+    that arrive after an interrupt).
+
+    On KeyboardInterrupt the jobs that have not started return at once (``OUT/.stop``);
+    on a runtime this call started the running ones end with it, on the caller's
+    runtime they finish and are recorded. The table and summary are written either
+    way, then the KeyboardInterrupt is raised again.
     """
     if not cpus_per_task > 0:
         raise NeuralAtlasError("--cpus-per-task must be positive")
@@ -156,7 +163,22 @@ def run_batch(manifest: Manifest, options: BatchOptions, output: str | Path, *, 
     refs: dict = {}       # ObjectRef -> job
     by_id: dict = {}      # job id -> ObjectRef or finished row
     by_key: dict = {}     # content key -> ObjectRef (identical inputs run once)
+    run_id = uuid.uuid4().hex
     interrupted = False
+
+    def collect(done) -> None:
+        for ref in done:
+            for j in refs.pop(ref):
+                try:
+                    row = {**ray.get(ref), "id": j["id"], "name": j["name"]}
+                except Exception as exc:  # the worker died more than max_retries times, or Ray failed
+                    row = _ray_failure(j, exc)
+                rows[j["id"]] = row
+                by_id[j["id"]] = row
+                _append(table, row)
+                if on_row is not None and not interrupted:
+                    on_row(row)
+
     try:
         for j in jobs:
             if j["id"] in rows:
@@ -166,24 +188,15 @@ def run_batch(manifest: Manifest, options: BatchOptions, output: str | Path, *, 
                 ref = by_key[j["key"]]
             else:
                 ref = remote.options(name=j["id"], **task_opts).remote(j, *(by_id[d] for d in j["deps"]), root=str(out),
-                                                          threads=threads)
+                                                          threads=threads, run=run_id)
                 by_key[j["key"]] = ref
             refs.setdefault(ref, []).append(j)
             by_id[j["id"]] = ref
         ready_ids = {j["id"] for j in jobs if all(isinstance(by_id[d], dict) for d in j["deps"])}
         while refs:
             done, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
-            for ref in done:
-                for j in refs.pop(ref):
-                    try:
-                        row = {**ray.get(ref), "id": j["id"], "name": j["name"]}
-                    except Exception as exc:  # the worker died more than max_retries times, or Ray failed
-                        row = _ray_failure(j, exc)
-                    rows[j["id"]] = row
-                    by_id[j["id"]] = row
-                    _append(table, row)
-                    if on_row is not None:
-                        on_row(row)
+            collect(done)
+            if done:
                 ready_ids |= {k["id"] for k in jobs if all(isinstance(by_id[d], dict) for d in k["deps"])}
             if bar is not None:
                 c = _counts(list(rows.values()))
@@ -192,11 +205,18 @@ def run_batch(manifest: Manifest, options: BatchOptions, output: str | Path, *, 
                 bar.set_postfix(done=c["ok"], failed=c["failed"] + c["skipped"], running=running, refresh=False)
                 bar.refresh()
     except KeyboardInterrupt:
+        # No ray.cancel here: a cancel racing with a task's completion aborts the driver inside Ray
+        # (2.61: "Check failed: ... Tried to complete task that was not pending", seen in CI). Jobs
+        # that have not started see OUT/.stop and return at once; a runtime this call started is
+        # shut down below, which ends the running ones; on the caller's runtime they finish and
+        # their rows are recorded (a second Ctrl-C stops waiting for them).
         interrupted = True
-        for ref in refs:
+        write_stop(out, run_id)
+        if not started_ray:
             try:
-                ray.cancel(ref, force=True)
-            except Exception:  # pragma: no cover
+                while refs:
+                    collect(ray.wait(list(refs), num_returns=1, timeout=1.0)[0])
+            except KeyboardInterrupt:
                 pass
     finally:
         if bar is not None:
@@ -209,6 +229,8 @@ def run_batch(manifest: Manifest, options: BatchOptions, output: str | Path, *, 
         write_summary(res, manifest=manifest, options=options, command=command)
         if started_ray:
             ray.shutdown()
+        if interrupted and (started_ray or not refs):  # no job of this run is left to read it
+            (out / STOP_FILE).unlink(missing_ok=True)
     if interrupted:
         raise KeyboardInterrupt
     return res
