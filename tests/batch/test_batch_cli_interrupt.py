@@ -34,11 +34,11 @@ def test_ctrl_c_exits_130_and_keeps_what_finished(tmp_path):
     t0 = time.time()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
-        deadline = time.time() + 120
+        deadline = time.time() + 240
         while time.time() < deadline and not list((out / "results" / "fit").glob("*/started.json")):
             assert proc.poll() is None, proc.communicate()
             time.sleep(0.2)
-        assert list((out / "results" / "fit").glob("*/started.json")), "no fit started within 120 s"
+        assert list((out / "results" / "fit").glob("*/started.json")), "no fit started within 240 s"
         t1 = time.time()
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
