@@ -59,13 +59,44 @@ def test_det_and_inverse_2x2(seed):
 @SETTINGS
 @given(seed=seeds, n=st.sampled_from([2, 3]))
 def test_pseudo_inverse(seed, n):
+    """Against SVD's pinv (and inv for n = 2) within the accuracy of the normal equations.
+
+    ``(JᵀJ)⁻¹Jᵀ`` squares J's condition number κ: its relative error is about κ²·ε (at most
+    3.5 κ²ε over 90 000 random rows), so a fixed 10⁻⁸ failed for one random J in ~150
+    (κ ≈ 5·10³). Each row is held to 50 κ²ε; rows where that bound is looser than 10⁻⁶
+    (κ > 1.5·10⁴, about one random row in 5000) are left out, so the check stays sharp.
+    """
     J = _randn(seed, 15, n, 2)
     Jp = pseudo_inverse(J)
     assert Jp.shape == (15, 2, n)
-    torch.testing.assert_close(Jp, torch.linalg.pinv(J), rtol=1e-8, atol=1e-8)
-    torch.testing.assert_close(Jp @ J, torch.eye(2, dtype=DT).expand(15, 2, 2), rtol=1e-9, atol=1e-9)
+    tol = 50 * torch.finfo(DT).eps * torch.linalg.cond(J) ** 2
+    judged = tol < 1e-6
+    assert judged.sum() >= 13
+
+    def rel(A, B):
+        return (A - B).flatten(1).norm(dim=1) / B.flatten(1).norm(dim=1)
+
+    assert (rel(Jp, torch.linalg.pinv(J)) <= tol)[judged].all()
+    assert (rel(Jp @ J, torch.eye(2, dtype=DT).expand(15, 2, 2)) <= tol)[judged].all()
     if n == 2:
-        torch.testing.assert_close(Jp, torch.linalg.inv(J), rtol=1e-8, atol=1e-8)
+        assert (rel(Jp, torch.linalg.inv(J)) <= tol)[judged].all()
+
+
+def test_pseudo_inverse_of_a_badly_conditioned_jacobian():
+    """Seed 189 (κ ≈ 5·10³) broke the old fixed tolerance (J⁺J − I was 1.4·10⁻⁹ against 10⁻⁹).
+
+    It is within the κ² bound, while (JᵀJ)⁻¹ put on the wrong side of Jᵀ is far outside it.
+    """
+    J = _randn(189, 15, 2, 2)
+    Jp = pseudo_inverse(J)
+    tol = 50 * torch.finfo(DT).eps * torch.linalg.cond(J) ** 2
+    eye = torch.eye(2, dtype=DT).expand(15, 2, 2)
+    err = (Jp @ J - eye).flatten(1).norm(dim=1) / eye.flatten(1).norm(dim=1)
+    assert (Jp @ J - eye).abs().max() > 1e-9 and (err <= tol).all()
+    inv = torch.linalg.inv(J)
+    wrong = J.transpose(-1, -2) @ inverse_2x2(first_fundamental_form(J))
+    bad = (wrong - inv).flatten(1).norm(dim=1) / inv.flatten(1).norm(dim=1)
+    assert (bad > tol).all()
 
 
 @SETTINGS
