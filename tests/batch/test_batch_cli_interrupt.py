@@ -32,7 +32,11 @@ def test_ctrl_c_exits_130_and_keeps_what_finished(tmp_path):
            "--num-cpus", "2"]
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
     t0 = time.time()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    # Started as an interactive shell starts a command: SIGINT at its default. An ignored SIGINT is inherited
+    # through exec, and a Python started with it ignored never raises KeyboardInterrupt: that is how pytest
+    # itself runs when a non-interactive shell starts `make test` in the background (`make test &` in a script).
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.time() + 240
         while time.time() < deadline and not list((out / "results" / "fit").glob("*/started.json")):
@@ -40,20 +44,9 @@ def test_ctrl_c_exits_130_and_keeps_what_finished(tmp_path):
             time.sleep(0.2)
         assert list((out / "results" / "fit").glob("*/started.json")), "no fit started within 240 s"
         t1 = time.time()
-        # One Ctrl-C ends it within ~3 s here (8 runs). Once, in a fresh clone beside `make demo` (load 4.4),
-        # the driver had not reached ray.shutdown 120 s after one SIGINT; not reproduced since. A user would
-        # press Ctrl-C again, so does this test, 30 s apart, and it says how many it took.
-        for presses in range(1, 4):
-            proc.send_signal(signal.SIGINT)
-            try:
-                _, err = proc.communicate(timeout=30)
-                break
-            except subprocess.TimeoutExpired:
-                continue
-        else:
-            _, err = proc.communicate(timeout=60)
-        print(f"fit started after {t1 - t0:.1f} s, the command ended {time.time() - t1:.1f} s after the first "
-              f"Ctrl-C, {presses} Ctrl-C(s)")
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        print(f"fit started after {t1 - t0:.1f} s, the command ended {time.time() - t1:.1f} s after Ctrl-C")
     finally:
         if proc.poll() is None:
             proc.kill()
