@@ -180,7 +180,10 @@ def test_the_kinds_of_the_real_cells_are_the_kinds_the_check_plans():
 
 
 def test_the_check_finds_a_commit_equivalent_to_itself(blobs, tmp_path, monkeypatch):
-    monkeypatch.setattr(eqv, "SLOWER", float("inf"))  # one kind's 2-step timing is noise; the verdict tests gate it
+    # one kind's 2-step timing is noise (its own ratio went past SLOWER_ONE beside `make demo`); the verdict tests
+    # gate both limits
+    monkeypatch.setattr(eqv, "SLOWER", float("inf"))
+    monkeypatch.setattr(eqv, "SLOWER_ONE", float("inf"))
     out = tmp_path / "eq.jsonl"
     rec = eqv.check("HEAD", steps=2, data=blobs, kinds=[{**BLOB, "overrides": eqv.SMALL}], out=out,
                     progress=lambda s: None)
