@@ -1,7 +1,7 @@
 """Ctrl-C on `neuralatlas batch` (the Ray runtime it starts itself): exit 130, the finished rows kept, nothing left.
 
-Its own module so that the local Ray cluster of ``test_ray_batch.py`` is shut down before this
-command starts one of its own.
+Its own module, outside the module-scoped Ray cluster of ``test_ray_batch.py``: the command starts a
+local cluster of its own in a child process.
 """
 import json
 import os
