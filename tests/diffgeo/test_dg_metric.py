@@ -56,6 +56,16 @@ def test_det_and_inverse_2x2(seed):
     assert det_2x2(M.reshape(4, 5, 2, 2)).shape == (4, 5)
 
 
+def _rel(A, B):
+    """Per-row relative error ‖A − B‖ / ‖B‖ of (15, ·, ·) batches: (15,)."""
+    return (A - B).flatten(1).norm(dim=1) / B.flatten(1).norm(dim=1)
+
+
+def _normal_equations_tol(J):
+    """50 κ²ε per row: the accuracy of (JᵀJ)⁻¹Jᵀ for J of condition number κ: (15,)."""
+    return 50 * torch.finfo(DT).eps * torch.linalg.cond(J) ** 2
+
+
 @SETTINGS
 @given(seed=seeds, n=st.sampled_from([2, 3]))
 def test_pseudo_inverse(seed, n):
@@ -69,17 +79,14 @@ def test_pseudo_inverse(seed, n):
     J = _randn(seed, 15, n, 2)
     Jp = pseudo_inverse(J)
     assert Jp.shape == (15, 2, n)
-    tol = 50 * torch.finfo(DT).eps * torch.linalg.cond(J) ** 2
+    tol = _normal_equations_tol(J)
     judged = tol < 1e-6
     assert judged.sum() >= 13
 
-    def rel(A, B):
-        return (A - B).flatten(1).norm(dim=1) / B.flatten(1).norm(dim=1)
-
-    assert (rel(Jp, torch.linalg.pinv(J)) <= tol)[judged].all()
-    assert (rel(Jp @ J, torch.eye(2, dtype=DT).expand(15, 2, 2)) <= tol)[judged].all()
+    assert (_rel(Jp, torch.linalg.pinv(J)) <= tol)[judged].all()
+    assert (_rel(Jp @ J, torch.eye(2, dtype=DT).expand(15, 2, 2)) <= tol)[judged].all()
     if n == 2:
-        assert (rel(Jp, torch.linalg.inv(J)) <= tol)[judged].all()
+        assert (_rel(Jp, torch.linalg.inv(J)) <= tol)[judged].all()
 
 
 def test_pseudo_inverse_of_a_badly_conditioned_jacobian():
@@ -89,13 +96,13 @@ def test_pseudo_inverse_of_a_badly_conditioned_jacobian():
     """
     J = _randn(189, 15, 2, 2)
     Jp = pseudo_inverse(J)
-    tol = 50 * torch.finfo(DT).eps * torch.linalg.cond(J) ** 2
+    tol = _normal_equations_tol(J)
     eye = torch.eye(2, dtype=DT).expand(15, 2, 2)
-    err = (Jp @ J - eye).flatten(1).norm(dim=1) / eye.flatten(1).norm(dim=1)
+    err = _rel(Jp @ J, eye)
     assert (Jp @ J - eye).abs().max() > 1e-9 and (err <= tol).all()
     inv = torch.linalg.inv(J)
     wrong = J.transpose(-1, -2) @ inverse_2x2(first_fundamental_form(J))
-    bad = (wrong - inv).flatten(1).norm(dim=1) / inv.flatten(1).norm(dim=1)
+    bad = _rel(wrong, inv)
     assert (bad > tol).all()
 
 
